@@ -1,0 +1,224 @@
+"""The daemon's TOML config: ``[bus]``, ``[sim]`` and one ``[[device]]`` table per device.
+
+Every problem is refused at start with a message naming the file, the device and the key
+(:class:`ConfigError`, exit status 2). Device kinds contribute their own keys through the
+registry (:mod:`acquisition.registry`).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+from acquisition import schema
+from acquisition.errors import ConfigError
+from acquisition.schema import Key, SchemaError
+
+NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]{0,63}$")
+DEFAULT_LISTEN = "tcp/127.0.0.1:7448"
+
+
+def _key_safe(value: Any) -> str | None:
+    if NAME_RE.match(value):
+        return None
+    return "must be 1-64 characters of letters, digits, '_' or '-' (it becomes a Zenoh key chunk)"
+
+
+def _prefix_safe(value: Any) -> str | None:
+    chunks = value.split("/")
+    if all(NAME_RE.match(c) for c in chunks):
+        return None
+    return "must be '/'-separated chunks of letters, digits, '_' or '-' (no wildcards, no '@')"
+
+
+BUS_KEYS = (
+    Key("prefix", (str,), "robot", "first chunks of every key expression", _prefix_safe),
+    Key("mode", (str,), "peer", "Zenoh mode: peer, client or router",
+        schema.one_of("peer", "client", "router")),
+    Key("listen", (list,), [DEFAULT_LISTEN],
+        "Zenoh endpoints to listen on; loopback only by default", schema.list_of(str)),
+    Key("connect", (list,), [], "Zenoh endpoints to connect to (a router, other peers)",
+        schema.list_of(str)),
+    Key("multicast_scouting", (bool,), False,
+        "announce and discover over UDP multicast (off: nothing leaves the robot)"),
+    Key("zenoh_config", (str,), "",
+        "path to a Zenoh JSON5 config file, relative to this file; keys above override it"),
+)
+
+SIM_KEYS = (
+    Key("air_temperature_c", (float,), 20.0, "air temperature of the simulated world [C]"),
+    Key("speed_m_s", (float,), 0.15, "speed of the simulated robot along its path [m/s]",
+        schema.in_range(0.0, 2.0)),
+    Key("link_dir", (str,), "",
+        "directory for the twins' port symlinks (default: a fresh temporary directory)"),
+    Key("seed", (int,), 0, "random seed of the twins' noise and faults"),
+)
+
+COMMON_DEVICE_KEYS = (
+    Key("name", (str,), schema.REQUIRED, "unique device name; a Zenoh key chunk", _key_safe),
+    Key("kind", (str,), schema.REQUIRED, "device kind (see the kinds below)"),
+    Key("twin", (bool,), False, "serve this device from its software twin"),
+    Key("frame_id", (str,), "", "frame_id in published headers (default: the name)"),
+    Key("mount", (list,), [0.0, 0.0, 0.0],
+        "mounting pose on the robot [x m, y m, yaw degrees], used by the twin",
+        schema.list_of(float, 3)),
+    Key("stale_timeout_s", (float,), 0.0,
+        "no measurement for this long marks the device STALE (0: 5 update periods, >= 0.5 s)"),
+    Key("reopen_after_s", (float,), 2.0,
+        "a device STALE this long is closed and reopened"),
+    Key("reconnect_min_s", (float,), 0.1, "first reconnect back-off [s]", schema.positive),
+    Key("reconnect_max_s", (float,), 5.0, "back-off cap [s]", schema.positive),
+    Key("faults", (dict,), {}, "twin only: fault injection table (see below)"),
+)
+
+FAULT_KEYS = (
+    Key("stray_rate", (float,), 0.0, "probability per frame of a stray 0xFF byte",
+        schema.in_range(0, 1)),
+    Key("drop_cr_rate", (float,), 0.0, "probability per frame of a lost terminator",
+        schema.in_range(0, 1)),
+    Key("truncate_rate", (float,), 0.0, "probability per frame of a cut-short frame",
+        schema.in_range(0, 1)),
+    Key("garbage_rate", (float,), 0.0, "probability per frame of a burst of random bytes",
+        schema.in_range(0, 1)),
+    Key("garbage_on_plug", (bool,), True, "line noise when the port is (re)plugged"),
+)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    prefix: str = "robot"
+    mode: str = "peer"
+    listen: tuple[str, ...] = (DEFAULT_LISTEN,)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    zenoh_config: str = ""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    air_temperature_c: float = 20.0
+    speed_m_s: float = 0.15
+    link_dir: str = ""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """One device: the common keys, and the kind's own keys in ``params``."""
+
+    name: str
+    kind: str
+    twin: bool
+    frame_id: str
+    mount: tuple[float, float, float]
+    stale_timeout_s: float
+    reopen_after_s: float
+    reconnect_min_s: float
+    reconnect_max_s: float
+    faults: Mapping[str, Any]
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Config:
+    path: str
+    bus: BusConfig
+    sim: SimConfig
+    devices: tuple[DeviceConfig, ...]
+
+
+def _table(path: str, data: Mapping[str, Any], name: str) -> Mapping[str, Any]:
+    value = data.get(name, {})
+    if not isinstance(value, dict):
+        raise ConfigError(path, f"[{name}] must be a table", key=name)
+    return value
+
+
+def parse(data: Mapping[str, Any], path: str) -> Config:
+    """Validate a parsed TOML document."""
+    from acquisition.registry import kind_keys, kind_names, validate_devices
+
+    for top in data:
+        if top not in ("bus", "sim", "device"):
+            raise ConfigError(path, "unknown top-level table (known: bus, sim, device)", key=top)
+    try:
+        bus_values = schema.apply(BUS_KEYS, _table(path, data, "bus"))
+    except SchemaError as exc:
+        raise ConfigError(path, str(exc), key=f"bus.{exc.key}") from exc
+    zenoh_config = bus_values["zenoh_config"]
+    if zenoh_config and not os.path.isabs(zenoh_config):
+        zenoh_config = os.path.join(os.path.dirname(os.path.abspath(path)), zenoh_config)
+    if zenoh_config and not os.path.isfile(zenoh_config):
+        raise ConfigError(path, f"no such file: {zenoh_config}", key="bus.zenoh_config")
+    bus = BusConfig(bus_values["prefix"], bus_values["mode"], tuple(bus_values["listen"]),
+                    tuple(bus_values["connect"]), bus_values["multicast_scouting"],
+                    zenoh_config)
+    try:
+        sim = SimConfig(**schema.apply(SIM_KEYS, _table(path, data, "sim")))
+    except SchemaError as exc:
+        raise ConfigError(path, str(exc), key=f"sim.{exc.key}") from exc
+
+    raw_devices = data.get("device", [])
+    if not isinstance(raw_devices, list):
+        raise ConfigError(path, "use [[device]] (an array of tables)", key="device")
+    devices: list[DeviceConfig] = []
+    seen: set[str] = set()
+    for index, table in enumerate(raw_devices):
+        label = str(table.get("name", f"#{index + 1}")) if isinstance(table, dict) else None
+        if not isinstance(table, dict):
+            raise ConfigError(path, "each [[device]] must be a table", device=f"#{index + 1}")
+        kind = table.get("kind")
+        if isinstance(kind, str) and kind not in kind_names():
+            raise ConfigError(path, f"unknown kind {kind!r} (known: {', '.join(kind_names())})",
+                              device=label, key="kind")
+        keys = COMMON_DEVICE_KEYS + (kind_keys(kind) if isinstance(kind, str) else ())
+        try:
+            values = schema.apply(keys, table)
+        except SchemaError as exc:
+            raise ConfigError(path, str(exc), device=label, key=exc.key) from exc
+        name = values.pop("name")
+        if name in seen:
+            raise ConfigError(path, "duplicate device name", device=name, key="name")
+        seen.add(name)
+        faults = values.pop("faults")
+        try:
+            faults = schema.apply(FAULT_KEYS, faults)
+        except SchemaError as exc:
+            raise ConfigError(path, str(exc), device=name, key=f"faults.{exc.key}") from exc
+        common = {k.name for k in COMMON_DEVICE_KEYS}
+        params = {k: v for k, v in values.items() if k not in common}
+        devices.append(DeviceConfig(
+            name=name, kind=values["kind"], twin=values["twin"],
+            frame_id=values["frame_id"] or name, mount=tuple(values["mount"]),
+            stale_timeout_s=values["stale_timeout_s"], reopen_after_s=values["reopen_after_s"],
+            reconnect_min_s=values["reconnect_min_s"], reconnect_max_s=values["reconnect_max_s"],
+            faults=faults, params=params))
+    config = Config(path, bus, sim, tuple(devices))
+    validate_devices(config)
+    return config
+
+
+def load(path: str) -> Config:
+    """Read and validate the config file at ``path``."""
+    try:
+        with open(path, "rb") as handle:
+            data = tomllib.load(handle)
+    except OSError as exc:
+        raise ConfigError(path, f"cannot read: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, f"not valid TOML: {exc}") from exc
+    return parse(data, path)
+
+
+DEFAULT_ROBOT = "default_robot.toml"
+
+
+def load_default() -> Config:
+    """The built-in simulated robot: every device a twin."""
+    text = resources.files("acquisition").joinpath(DEFAULT_ROBOT).read_text()
+    return parse(tomllib.loads(text), f"<built-in {DEFAULT_ROBOT}>")

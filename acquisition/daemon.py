@@ -1,0 +1,204 @@
+"""The composition root: config -> twins -> bus -> supervisors, and the main loop.
+
+The main loop turns twice a second: it tells systemd ``READY=1`` once every link has made
+its first connection attempt (an absent device does not hold start-up hostage), a one-line
+``STATUS=``, and ``WATCHDOG=1`` only while healthy: every supervisor thread checked in within
+``HEARTBEAT_LIMIT_S`` and the Zenoh session is open. Diagnostics go out once a second per
+device, and at once when a device changes state.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from acquisition import messages
+from acquisition.bus import JsonQueryable, open_session
+from acquisition.config import Config
+from acquisition.device import STREAMING, DeviceRuntime
+from acquisition.registry import SessionContext, get_kind, links
+from acquisition.sdnotify import Notifier
+from acquisition.supervisor import LinkSupervisor
+from acquisition.twins import TwinSet
+from drivers.clock import WallClockMap
+
+log = logging.getLogger("percept.daemon")
+
+HEARTBEAT_LIMIT_S = 3.0
+READY_TIMEOUT_S = 10.0
+
+
+class TemperatureFeed:
+    """Latest air temperature for a device: configured value until a sample arrives."""
+
+    def __init__(self, default_c: float) -> None:
+        self.value = default_c
+        self.samples = 0
+
+    def __call__(self) -> float:
+        return self.value
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            message = messages.deserialize(sample.payload.to_bytes(), messages.TEMPERATURE)
+        except Exception:  # untrusted payload: ignore what does not decode
+            return
+        if -100.0 < message.temperature < 100.0:
+            self.value = float(message.temperature)
+            self.samples += 1
+
+
+class Daemon:
+    """One run of the acquisition daemon for one config."""
+
+    def __init__(self, config: Config, notifier: Notifier | None = None) -> None:
+        self.config = config
+        self.notifier = notifier or Notifier()
+        self.stop_event = threading.Event()
+        self.reload_requested = threading.Event()
+        self.clock = WallClockMap()
+        self.twins = TwinSet(config)
+        self.session: zenoh.Session | None = None
+        self.devices: dict[str, DeviceRuntime] = {}
+        self.supervisors: list[LinkSupervisor] = []
+        self.temperatures: dict[str, TemperatureFeed] = {}
+        self._subscribers: list[Any] = []
+        self._queryables: list[JsonQueryable] = []
+        self._diag_thread: threading.Thread | None = None
+        self._ready_sent = False
+        self.started_at = time.monotonic()
+
+    # --- start-up -------------------------------------------------------------------
+    def start(self) -> None:
+        self.twins.start()
+        self.session = open_session(self.config.bus)
+        prefix = self.config.bus.prefix
+        for device in self.config.devices:
+            feed = TemperatureFeed(device.params.get("air_temperature_c", 20.0))
+            self.temperatures[device.name] = feed
+            key = get_kind(device.kind).temperature_key(device)
+            if key:
+                self._subscribers.append(self.session.declare_subscriber(key, feed.on_sample))
+        for (kind_name, link), configs in links(self.config).items():
+            kind = get_kind(kind_name)
+            port = self.twins.port_for(configs[0]) or configs[0].params.get("port", "")
+            runtimes = [DeviceRuntime(c, kind, prefix, self.session, self.clock.to_wall_ns)
+                        for c in configs]
+            for runtime in runtimes:
+                self.devices[runtime.name] = runtime
+            ctx = SessionContext(temperature_c=self.temperatures.__getitem__,
+                                 stop=self.stop_event)
+
+            def make_session(kind=kind, configs=configs, port=port, ctx=ctx):  # noqa: ANN001
+                return kind.build_session(configs, port, ctx)
+
+            self.supervisors.append(LinkSupervisor(f"{kind_name}:{link}", port, make_session,
+                                                   runtimes, self.stop_event))
+        self._queryables.append(JsonQueryable(self.session, f"{prefix}/daemon/status",
+                                              self.status))
+        self._queryables.append(JsonQueryable(self.session, f"{prefix}/daemon/config",
+                                              self.effective_config))
+        for supervisor in self.supervisors:
+            supervisor.start()
+        self._diag_thread = threading.Thread(target=self._diagnostics_loop, name="diagnostics",
+                                             daemon=True)
+        self._diag_thread.start()
+        log.info("started %d devices on %d links; bus %s listen %s", len(self.devices),
+                 len(self.supervisors), prefix, ", ".join(self.config.bus.listen))
+
+    # --- views ----------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        return {"prefix": self.config.bus.prefix,
+                "uptime_s": round(time.monotonic() - self.started_at, 3),
+                "healthy": self.healthy(),
+                "devices": [d.snapshot() for d in self.devices.values()]}
+
+    def effective_config(self) -> dict[str, Any]:
+        bus = self.config.bus
+        return {"path": self.config.path,
+                "bus": {"prefix": bus.prefix, "mode": bus.mode, "listen": list(bus.listen),
+                        "connect": list(bus.connect)},
+                "devices": [{"name": d.name, "kind": d.kind, "twin": d.twin,
+                             "port": self.devices[d.name].port, **dict(d.params)}
+                            for d in self.config.devices]}
+
+    def status_line(self) -> str:
+        parts = []
+        for device in self.devices.values():
+            if device.state == STREAMING:
+                parts.append(f"{device.name} ok {device.rate.rate():.1f}Hz")
+            else:
+                parts.append(f"{device.name} {device.state}")
+        up = sum(d.state == STREAMING for d in self.devices.values())
+        return f"{up}/{len(self.devices)} up | " + " | ".join(parts)
+
+    def healthy(self) -> bool:
+        now = time.monotonic()
+        threads_ok = all(s.is_alive() and now - s.heartbeat < HEARTBEAT_LIMIT_S
+                         for s in self.supervisors)
+        diag_ok = self._diag_thread is not None and self._diag_thread.is_alive()
+        return threads_ok and diag_ok and self.session is not None and not self.session.is_closed()
+
+    # --- loops ----------------------------------------------------------------------
+    def _diagnostics_loop(self) -> None:
+        states = {name: d.state for name, d in self.devices.items()}
+        next_tick = time.monotonic()
+        while not self.stop_event.wait(0.1):
+            now = time.monotonic()
+            due = now >= next_tick
+            for name, device in self.devices.items():
+                if due or device.state != states[name]:
+                    states[name] = device.state
+                    try:
+                        device.publish_diagnostics()
+                    except Exception:  # noqa: BLE001 - diagnostics must never stop the daemon
+                        log.exception("diagnostics for %s", name)
+            if due:
+                next_tick += 1.0
+                if next_tick < now:
+                    next_tick = now + 1.0
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Turn the main loop until stopped, reload requested or ``duration_s`` passed."""
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        while not self.stop_event.is_set() and not self.reload_requested.is_set():
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            self._tick()
+            self.stop_event.wait(0.5 if deadline is None else
+                                 max(0.0, min(0.5, deadline - time.monotonic())))
+
+    def _tick(self) -> None:
+        line = self.status_line()
+        if not self._ready_sent:
+            attempted = all(s.attempts > 0 for s in self.supervisors)
+            if attempted or time.monotonic() - self.started_at > READY_TIMEOUT_S:
+                self._ready_sent = True
+                self.notifier.ready(line)
+                log.info("ready: %s", line)
+        else:
+            self.notifier.status(line)
+        if self.healthy():
+            self.notifier.watchdog()
+
+    # --- shutdown -------------------------------------------------------------------
+    def shutdown(self) -> None:
+        self.stop_event.set()
+        for supervisor in self.supervisors:
+            supervisor.join(timeout=3.0)
+        if self._diag_thread is not None:
+            self._diag_thread.join(timeout=2.0)
+        for queryable in self._queryables:
+            queryable.close()
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        for device in self.devices.values():
+            device.close()
+        if self.session is not None:
+            self.session.close()
+        self.twins.close()
+        log.info("stopped")

@@ -1,0 +1,164 @@
+"""Per-device runtime state: publishers, presence, counters, rate, diagnostics snapshot."""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from acquisition import messages
+from acquisition.bus import Presence, StreamPublisher
+from acquisition.config import DeviceConfig
+from acquisition.registry import DeviceKind
+from drivers.session import ChannelStats
+
+OPENING, CONFIGURING, STREAMING, STALE, BACKOFF, STOPPED = (
+    "OPENING", "CONFIGURING", "STREAMING", "STALE", "BACKOFF", "STOPPED")
+
+
+class RateMeter:
+    """Arrivals per second over a sliding window."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self.window_ns = int(window_s * 1e9)
+        self._times: collections.deque[int] = collections.deque()
+
+    def add(self, mono_ns: int) -> None:
+        self._times.append(mono_ns)
+        self._trim(mono_ns)
+
+    def _trim(self, now_ns: int) -> None:
+        while self._times and now_ns - self._times[0] > self.window_ns:
+            self._times.popleft()
+
+    def rate(self, now_ns: int | None = None) -> float:
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        self._trim(now_ns)
+        if len(self._times) < 2:
+            return 0.0
+        span = self._times[-1] - self._times[0]
+        return (len(self._times) - 1) * 1e9 / span if span > 0 else 0.0
+
+
+class DeviceRuntime:
+    """Everything the daemon knows about one device while it runs."""
+
+    def __init__(self, config: DeviceConfig, kind: DeviceKind, prefix: str,
+                 session: zenoh.Session | None, to_wall_ns: Callable[[int], int]) -> None:
+        self.config = config
+        self.kind = kind
+        self.name = config.name
+        self.key = f"{prefix}/{config.kind}/{config.name}"
+        self.to_wall_ns = to_wall_ns
+        self.period_s = kind.period_s(config)
+        self.stale_timeout_s = config.stale_timeout_s or max(0.5, 5 * self.period_s)
+        self.publishers = {} if session is None else {
+            stream: StreamPublisher(session, f"{self.key}/{stream}", msgtype)
+            for stream, msgtype in kind.streams(config).items()}
+        self.diagnostics = None if session is None else StreamPublisher(
+            session, f"{self.key}/diagnostics", messages.DIAGNOSTIC_ARRAY,
+            priority=zenoh.Priority.DATA_LOW, express=False)
+        self.presence = None if session is None else Presence(session, self.key)
+        self.lock = threading.Lock()
+        self.state = OPENING
+        self.state_since = time.monotonic()
+        self.rate = RateMeter()
+        self.published = 0
+        self.missed = 0
+        self.reconnects = 0
+        self.last_error = ""
+        self.last_measurement_ns: int | None = None
+        self.last_value: Any = None
+        self.port = ""
+        self.session_stats: Callable[[], ChannelStats] = ChannelStats
+        self.listeners: list[Callable[[DeviceRuntime, Any], None]] = []
+
+    def set_state(self, state: str, error: str | None = None) -> bool:
+        """Change state; returns True when it changed. Presence follows STREAMING."""
+        with self.lock:
+            if error:
+                self.last_error = error
+            changed = state != self.state
+            if changed:
+                self.state = state
+                self.state_since = time.monotonic()
+        if changed and self.presence is not None:
+            self.presence.set(state == STREAMING)
+        return changed
+
+    def record(self, value: Any, receive_ns: int) -> None:
+        """A measurement arrived: publish its messages and update the counters."""
+        with self.lock:
+            previous = self.last_measurement_ns
+            if previous is not None and self.state == STREAMING and self.period_s > 0:
+                gap = (receive_ns - previous) / 1e9
+                if gap > 1.5 * self.period_s:
+                    self.missed += max(0, round(gap / self.period_s) - 1)
+            self.last_measurement_ns = receive_ns
+            self.last_value = value
+            self.rate.add(receive_ns)
+        for publication in self.kind.to_publications(self.config, value, self.to_wall_ns):
+            publisher = self.publishers.get(publication.stream)
+            if publisher is not None:
+                publisher.publish(publication.message, publication.stamp_wall_ns)
+                self.published += 1
+        for listener in self.listeners:
+            listener(self, value)
+
+    def age_s(self, now_ns: int | None = None) -> float | None:
+        if self.last_measurement_ns is None:
+            return None
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        return (now_ns - self.last_measurement_ns) / 1e9
+
+    def snapshot(self) -> dict[str, Any]:
+        """The device's state as plain data (status queryable, diagnostics, STATUS=)."""
+        stats = self.session_stats()
+        age = self.age_s()
+        publish_failures = sum(p.failures for p in self.publishers.values())
+        return {
+            "name": self.name, "kind": self.config.kind, "port": self.port,
+            "state": self.state, "connected": self.state in (STREAMING, STALE, CONFIGURING),
+            "rate_hz": round(self.rate.rate(), 3), "expected_rate_hz": round(1 / self.period_s, 3),
+            "frames_good": stats.frames, "frames_bad": stats.bad_frames,
+            "junk_bytes": stats.junk_bytes, "timeouts": stats.timeouts,
+            "drops": self.missed + publish_failures, "missed": self.missed,
+            "publish_failures": publish_failures, "published": self.published,
+            "reconnects": self.reconnects, "last_error": self.last_error,
+            "age_s": None if age is None else round(age, 3),
+        }
+
+    def diagnostic_message(self) -> tuple[Any, int]:
+        snap = self.snapshot()
+        if snap["state"] == STREAMING:
+            level, text = messages.DIAG_OK, "streaming"
+            expected = snap["expected_rate_hz"]
+            if expected and snap["rate_hz"] < 0.5 * expected:
+                level, text = messages.DIAG_WARN, f"rate {snap['rate_hz']} Hz, expected {expected}"
+        elif snap["state"] == STALE:
+            level, text = messages.DIAG_WARN, f"no data for {snap['age_s']} s"
+        else:
+            level, text = messages.DIAG_ERROR, f"{snap['state'].lower()}: {snap['last_error']}"
+        values = [messages.KeyValue(key=k, value=str(v)) for k, v in snap.items()]
+        now = self.to_wall_ns(time.monotonic_ns())
+        status = messages.DiagnosticStatus(level=level, name=self.key,
+                                           message=text, hardware_id=snap["port"], values=values)
+        return messages.DiagnosticArray(header=messages.header(now, self.config.frame_id),
+                                        status=[status]), now
+
+    def publish_diagnostics(self) -> None:
+        if self.diagnostics is not None:
+            message, stamp = self.diagnostic_message()
+            self.diagnostics.publish(message, stamp)
+
+    def close(self) -> None:
+        if self.presence is not None:
+            self.presence.set(False)
+        for publisher in self.publishers.values():
+            publisher.close()
+        if self.diagnostics is not None:
+            self.diagnostics.close()

@@ -1,0 +1,1 @@
+"""Per-kind glue between config, driver session, ROS messages and twin."""

@@ -1,0 +1,217 @@
+"""Glue for the ultrasonic rangers: ``kind = "maxbotix"`` and ``kind = "srf02"``.
+
+Streams: ``range`` (``sensor_msgs/msg/Range``, ULTRASOUND, REP 117 encoded). SRF02 devices
+that name the same ``port`` share one serial line and one session, which fires them in turn.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.config import Config, DeviceConfig
+from acquisition.errors import ConfigError
+from acquisition.registry import Publication, SessionContext, TwinContext, TwinHandle
+from acquisition.schema import Key
+from drivers.sonar import maxbotix_session, srf02, srf02_session
+from drivers.sonar.maxbotix import MODELS
+from drivers.sonar.reading import RangeReading
+from drivers.transport.serial import SerialPort
+from sims.faults import FaultPlan
+from sims.pty_line import PtyLine
+from sims.sonar_physics import Beam
+from sims.world import Pose2D
+
+TEMPERATURE_KEYS = (
+    Key("air_temperature_c", (float,), 20.0,
+        "air temperature for the speed of sound [C], used until a temperature sample arrives"),
+    Key("temperature_key", (str,), "",
+        "Zenoh key of a sensor_msgs/msg/Temperature stream that overrides air_temperature_c"),
+)
+PORT_KEY = Key("port", (str,), "",
+               "serial port: a path (/dev/serial/by-id/...) or a pyserial URL; required "
+               "unless twin = true (then the twin's pty link is made there, or in link_dir)")
+
+MAXBOTIX_KEYS = (
+    Key("model", (str,), schema.REQUIRED, "LV, XL, HRLV or HRXL", schema.one_of(*MODELS)),
+    PORT_KEY,
+    Key("field_of_view_deg", (float,), 0.0,
+        "full beam angle [deg] published in Range (0: the model's default)",
+        schema.in_range(0.0, 180.0)),
+    *TEMPERATURE_KEYS,
+)
+
+SRF02_KEYS = (
+    Key("address", (int,), 0, "SRF02 address 0..15 on its line", schema.in_range(0, 15)),
+    PORT_KEY,
+    Key("unit", (str,), "us", "result unit: us (time of flight, best), cm or in",
+        schema.one_of("us", "cm", "in")),
+    Key("auto", (bool,), False, "use the auto-transmit commands (in/cm only)"),
+    Key("ranging_time_s", (float,), srf02.RANGING_TIME_S, "wait between range and get-range",
+        schema.in_range(0.065, 1.0)),
+    Key("field_of_view_deg", (float,), 55.0, "full beam angle [deg] published in Range",
+        schema.in_range(0.0, 180.0)),
+    *TEMPERATURE_KEYS,
+)
+
+
+def _mount(device: DeviceConfig) -> Pose2D:
+    x, y, yaw_deg = device.mount
+    return Pose2D.from_degrees(x, y, yaw_deg)
+
+
+def _faults(device: DeviceConfig, seed: int) -> FaultPlan:
+    return FaultPlan(seed=seed, **dict(device.faults))
+
+
+def _twin_port(devices: Sequence[DeviceConfig], port: str, ctx: TwinContext) -> str:
+    if port:
+        return port
+    return os.path.join(ctx.link_dir, devices[0].name if len(devices) == 1 else
+                        "srf02-" + "-".join(d.name for d in devices))
+
+
+def _range_publication(device: DeviceConfig, reading: RangeReading, fov_rad: float,
+                       min_m: float, max_m: float, unit_m: float,
+                       to_wall_ns: Callable[[int], int]) -> list[Publication]:
+    stamp = to_wall_ns(reading.stamp_mono_ns)
+    message = messages.Range(
+        header=messages.header(stamp, device.frame_id),
+        radiation_type=messages.Range.ULTRASOUND,
+        field_of_view=fov_rad, min_range=min_m, max_range=max_m, range=reading.range_m,
+        # quantisation of the reported count; 0 (unknown) when the value is not finite
+        variance=unit_m * unit_m / 12.0 if math.isfinite(reading.range_m) else 0.0)
+    return [Publication("range", messages.RANGE, message, stamp)]
+
+
+class _SerialRanger:
+    keys: tuple[Key, ...] = ()
+    name = ""
+
+    def temperature_key(self, device: DeviceConfig) -> str:
+        return device.params["temperature_key"]
+
+    def streams(self, device: DeviceConfig) -> dict[str, str]:
+        return {"range": messages.RANGE}
+
+    def _check_ports(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        for device in devices:
+            if not device.twin and not device.params["port"]:
+                raise ConfigError(config.path, "missing required key (no twin = true)",
+                                  device=device.name, key="port")
+
+
+class MaxbotixKind(_SerialRanger):
+    name = "maxbotix"
+    keys = MAXBOTIX_KEYS
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        self._check_ports(config, devices)
+        ports: dict[str, str] = {}
+        for device in devices:
+            port = device.params["port"]
+            if port and port in ports:
+                raise ConfigError(config.path, f"port already used by {ports[port]!r}",
+                                  device=device.name, key="port")
+            ports[port] = device.name
+
+    def link_id(self, device: DeviceConfig) -> str:
+        return device.name
+
+    def period_s(self, device: DeviceConfig) -> float:
+        return MODELS[device.params["model"]].period_s
+
+    def _fov(self, device: DeviceConfig) -> float:
+        deg = device.params["field_of_view_deg"] or MODELS[device.params["model"]].field_of_view_deg
+        return math.radians(deg)
+
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> maxbotix_session.MaxbotixSession:
+        (device,) = devices
+        model = MODELS[device.params["model"]]
+        return maxbotix_session.MaxbotixSession(
+            SerialPort(port, maxbotix_session.SETTINGS), model, device.name,
+            ctx.temperature_c(device.name))
+
+    def to_publications(self, device: DeviceConfig, value: Any,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
+        model = MODELS[device.params["model"]]
+        return _range_publication(device, value, self._fov(device), model.min_range_m,
+                                  model.max_range_m, model.unit_m, to_wall_ns)
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.maxbotix_twin import MaxbotixTwin
+
+        (device,) = devices
+        model = MODELS[device.params["model"]]
+        path = _twin_port(devices, port, ctx)
+        beam = Beam(_mount(device), self._fov(device), model.max_range_m)
+        twin = MaxbotixTwin(device.name, PtyLine(path), model, ctx.world, beam, ctx.clock,
+                            _faults(device, ctx.seed), seed=ctx.seed)
+        return TwinHandle((device.name,), path, twin)
+
+
+class Srf02Kind(_SerialRanger):
+    name = "srf02"
+    keys = SRF02_KEYS
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        self._check_ports(config, devices)
+        seen: dict[tuple[str, int], str] = {}
+        for device in devices:
+            link = (self.link_id(device), device.params["address"])
+            if link in seen:
+                raise ConfigError(config.path, f"address {link[1]} already used on this line "
+                                  f"by {seen[link]!r}", device=device.name, key="address")
+            seen[link] = device.name
+            if device.params["auto"] and device.params["unit"] == "us":
+                raise ConfigError(config.path, "auto-transmit in microseconds (0x55) is "
+                                  "unconfirmed for the SRF02: use unit = cm or in, or auto = "
+                                  "false", device=device.name, key="auto")
+
+    def link_id(self, device: DeviceConfig) -> str:
+        return device.params["port"] or ("twin-line" if device.twin else device.name)
+
+    def period_s(self, device: DeviceConfig) -> float:
+        return device.params["ranging_time_s"] + 0.01
+
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> srf02_session.Srf02LineSession:
+        sensors = [srf02_session.Srf02Sensor(d.params["address"], d.name, d.params["unit"],
+                                             d.params["auto"]) for d in devices]
+        temperatures = {d.name: ctx.temperature_c(d.name) for d in devices}
+        first = devices[0].name
+
+        def temperature() -> float:
+            return temperatures[first]()
+
+        return srf02_session.Srf02LineSession(
+            SerialPort(port, srf02_session.SETTINGS), sensors, temperature,
+            ranging_time_s=max(d.params["ranging_time_s"] for d in devices), stop=ctx.stop)
+
+    def to_publications(self, device: DeviceConfig, value: Any,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
+        unit = srf02.UNITS[device.params["unit"]]
+        # A microsecond count quantises range by c * 1 us / 2 = 0.17 mm.
+        unit_m = unit.unit_m or 0.000172
+        return _range_publication(device, value, math.radians(device.params["field_of_view_deg"]),
+                                  srf02.MIN_RANGE_M, srf02.MAX_RANGE_M, unit_m, to_wall_ns)
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.srf02_twin import Srf02Twin
+
+        path = _twin_port(devices, port, ctx)
+        beams = {d.params["address"]: Beam(_mount(d), math.radians(d.params["field_of_view_deg"]),
+                                           srf02.MAX_RANGE_M) for d in devices}
+        twin = Srf02Twin(devices[0].name, PtyLine(path), beams, ctx.world, ctx.clock,
+                         _faults(devices[0], ctx.seed), seed=ctx.seed)
+        return TwinHandle(tuple(d.name for d in devices), path, twin)
+
+
+MAXBOTIX = MaxbotixKind()
+SRF02 = Srf02Kind()

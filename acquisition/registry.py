@@ -1,0 +1,134 @@
+"""The registry from config ``kind`` to its driver and twin glue.
+
+A literal table of kind name -> module path; a kind module is imported on first use and
+exposes ``KIND``, an object with the :class:`DeviceKind` methods. Unknown kinds fail at config
+load with the list of valid ones.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+from acquisition.errors import AcquisitionError
+
+if TYPE_CHECKING:
+    import threading
+
+    from acquisition.config import Config, DeviceConfig
+    from acquisition.schema import Key
+    from drivers.session import Session
+    from sims.serial_twin import SimClock
+    from sims.world import World
+
+KINDS: dict[str, str] = {
+    "maxbotix": "acquisition.kinds.sonar:MAXBOTIX",
+    "srf02": "acquisition.kinds.sonar:SRF02",
+}
+
+
+@dataclass(frozen=True)
+class Publication:
+    """One message a measurement turns into: stream name, ROS type, message, stamp."""
+
+    stream: str
+    msgtype: str
+    message: Any
+    stamp_wall_ns: int
+
+
+@dataclass
+class SessionContext:
+    """What the daemon hands a kind to build a session."""
+
+    temperature_c: Callable[[str], Callable[[], float]]  # device name -> provider
+    stop: threading.Event
+
+
+@dataclass
+class TwinContext:
+    """What a twin needs: the shared world and clock, where to put port links, a seed."""
+
+    world: World
+    clock: SimClock
+    link_dir: str
+    seed: int = 0
+
+
+@dataclass
+class TwinHandle:
+    """A running twin: its devices, the port a driver opens, and fault controls."""
+
+    devices: tuple[str, ...]
+    port: str
+    twin: Any          # sims.serial_twin.SerialTwin
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def close(self) -> None:
+        self.twin.close()
+
+
+class DeviceKind(Protocol):
+    name: str
+    keys: tuple[Key, ...]
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None: ...
+    def link_id(self, device: DeviceConfig) -> str: ...
+    def period_s(self, device: DeviceConfig) -> float: ...
+    def streams(self, device: DeviceConfig) -> dict[str, str]: ...
+    def temperature_key(self, device: DeviceConfig) -> str: ...
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> Session: ...
+    def to_publications(self, device: DeviceConfig, value: Any,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]: ...
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle: ...
+
+
+_loaded: dict[str, DeviceKind] = {}
+
+
+class UnknownKind(AcquisitionError):
+    pass
+
+
+def kind_names() -> list[str]:
+    return sorted(KINDS)
+
+
+def get_kind(name: str) -> DeviceKind:
+    if name in _loaded:
+        return _loaded[name]
+    if name not in KINDS:
+        raise UnknownKind(f"unknown kind {name!r} (known: {', '.join(kind_names())})")
+    module_name, _, attr = KINDS[name].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise UnknownKind(f"kind {name!r}: cannot import {module_name}: {exc}") from exc
+    kind = getattr(module, attr)
+    _loaded[name] = kind
+    return kind
+
+
+def kind_keys(name: str) -> tuple[Key, ...]:
+    return get_kind(name).keys
+
+
+def validate_devices(config: Config) -> None:
+    """Cross-device checks each kind wants (e.g. addresses unique on one line)."""
+    by_kind: dict[str, list[DeviceConfig]] = {}
+    for device in config.devices:
+        by_kind.setdefault(device.kind, []).append(device)
+    for kind, devices in by_kind.items():
+        get_kind(kind).validate(config, devices)
+
+
+def links(config: Config) -> dict[tuple[str, str], list[DeviceConfig]]:
+    """Devices grouped by (kind, link id): each group shares one transport and session."""
+    groups: dict[tuple[str, str], list[DeviceConfig]] = {}
+    for device in config.devices:
+        groups.setdefault((device.kind, get_kind(device.kind).link_id(device)), []).append(device)
+    return groups

@@ -1,0 +1,82 @@
+"""Start the twins a config asks for, on one shared simulated world."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from typing import Any
+
+from acquisition.config import Config, DeviceConfig, SimConfig
+from acquisition.registry import TwinContext, TwinHandle, get_kind, links
+from sims.serial_twin import SimClock
+from sims.world import DEFAULT_LOOP, ScriptedPath, World, default_world
+
+
+def build_world(sim: SimConfig) -> World:
+    """The default room with the robot's speed and air temperature from ``[sim]``."""
+    room = default_world()
+    path = ScriptedPath(DEFAULT_LOOP, speed_m_s=sim.speed_m_s, yaw_rate_rad_s=0.3)
+    return World(room.segments, path=path, air_temperature_c=sim.air_temperature_c)
+
+
+class TwinSet:
+    """The running twins of a config, by device name."""
+
+    def __init__(self, config: Config, all_devices: bool = False) -> None:
+        self.config = config
+        self.all_devices = all_devices
+        self.handles: list[TwinHandle] = []
+        self.by_device: dict[str, TwinHandle] = {}
+        self.world = build_world(config.sim)
+        self.clock = SimClock()
+        self._own_dir: str | None = None
+
+    def _link_dir(self) -> str:
+        if self.config.sim.link_dir:
+            os.makedirs(self.config.sim.link_dir, exist_ok=True)
+            return self.config.sim.link_dir
+        if self._own_dir is None:
+            base = os.environ.get("RUNTIME_DIRECTORY") or os.environ.get("XDG_RUNTIME_DIR")
+            self._own_dir = tempfile.mkdtemp(prefix="percept-sim-", dir=base or None)
+        return self._own_dir
+
+    def start(self) -> None:
+        for (kind_name, _link), devices in links(self.config).items():
+            twins = [d for d in devices if d.twin or self.all_devices]
+            if not twins:
+                continue
+            kind = get_kind(kind_name)
+            ctx = TwinContext(self.world, self.clock, self._link_dir(), self.config.sim.seed)
+            handle = kind.build_twin(twins, twins[0].params.get("port", ""), ctx)
+            handle.twin.start()
+            self.handles.append(handle)
+            for name in handle.devices:
+                self.by_device[name] = handle
+
+    def port_for(self, device: DeviceConfig) -> str | None:
+        handle = self.by_device.get(device.name)
+        return None if handle is None else handle.port
+
+    def describe(self) -> list[dict[str, Any]]:
+        """One entry per twin device: name, kind, port (what ``percept sim`` prints)."""
+        out = []
+        for device in self.config.devices:
+            handle = self.by_device.get(device.name)
+            if handle is not None:
+                entry: dict[str, Any] = {"name": device.name, "kind": device.kind,
+                                         "port": handle.port}
+                if device.kind == "srf02":
+                    entry["address"] = device.params["address"]
+                out.append(entry)
+        return out
+
+    def close(self) -> None:
+        for handle in self.handles:
+            handle.close()
+        self.handles.clear()
+        if self._own_dir is not None:
+            with contextlib.suppress(OSError):
+                shutil.rmtree(self._own_dir)
+            self._own_dir = None

@@ -1,0 +1,32 @@
+"""Exception tree for every driver.
+
+    DriverError
+    ├── TransportError          the port or bus failed (unplugged, permission, I/O error)
+    │   └── DeviceNotFound      the port does not exist (yet); retried with back-off
+    ├── DeviceTimeout           the device did not answer in time (also a TimeoutError)
+    └── ProtocolError           the device sent bytes that break the protocol
+
+Decoders never raise on bad input; they count it. These exceptions are for sessions.
+"""
+
+from __future__ import annotations
+
+
+class DriverError(Exception):
+    """Root of all driver errors."""
+
+
+class TransportError(DriverError):
+    """The transport failed: unplugged, permission denied, I/O error."""
+
+
+class DeviceNotFound(TransportError):
+    """The device node does not exist (not plugged in yet, or unplugged)."""
+
+
+class DeviceTimeout(DriverError, TimeoutError):
+    """The device did not answer within its protocol timeout."""
+
+
+class ProtocolError(DriverError):
+    """The device answered with something the protocol does not allow."""

@@ -1,0 +1,45 @@
+"""What every driver session looks like to the supervisor that runs it.
+
+A session owns one transport (a serial line, a CAN bus) and the devices behind it: one
+device for a MaxBotix ranger, up to sixteen for an SRF02 line. The supervisor calls
+``open`` (which configures the devices), then ``poll`` in a loop from one thread, and
+``close`` on shutdown or after an error; ``poll`` blocks for at most about one read timeout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One typed measurement from the device called ``channel``."""
+
+    channel: str
+    value: Any
+
+
+@dataclass
+class ChannelStats:
+    """Counters for one device, kept by its session."""
+
+    frames: int = 0
+    bad_frames: int = 0
+    junk_bytes: int = 0
+    timeouts: int = 0
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+class Session(Protocol):
+    """The driver side of one transport."""
+
+    channels: tuple[str, ...]
+
+    def open(self) -> None: ...
+
+    def poll(self) -> list[Measurement]: ...
+
+    def close(self) -> None: ...
+
+    def stats(self, channel: str) -> ChannelStats: ...

@@ -1,0 +1,1 @@
+"""Ultrasonic rangers: MaxBotix MaxSonar serial ASCII and Devantech SRF02 serial protocol."""

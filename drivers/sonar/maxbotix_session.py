@@ -1,0 +1,86 @@
+"""MaxBotix session: a free-running ranger on a serial port.
+
+The sensor talks unasked, so the session only reads. Timestamp model: the frame's final
+byte (CR) is read at ``receive``; the sensor sent its frame ``transmit_offset`` after the
+acoustic burst that measured it (LV: in the last 4.7 ms of its 49 ms cycle) and the frame
+took ``frame_length * byte_time`` on the wire, so
+
+    stamp = receive - (transmit_offset + frame_length * byte_time)
+
+which is the burst time. When several frames arrive in one read (the host was late), each
+frame's receive time is backed off by the wire time of the bytes that followed it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from drivers.session import ChannelStats, Measurement
+from drivers.sonar.maxbotix import MaxbotixDecoder, MaxbotixModel
+from drivers.sonar.reading import RangeReading, RangeStatus
+from drivers.sonar.sound import compensate
+from drivers.transport.serial import SerialPort, SerialSettings
+
+SETTINGS = SerialSettings(9600, 8, "N", 1)
+
+
+def interpret(model: MaxbotixModel, value: int, temperature_c: float) -> tuple[float, RangeStatus]:
+    """(REP 117 range [m], status) for a reported ``value``, corrected for temperature."""
+    if value < model.min_value or value > model.no_target_value:
+        status = RangeStatus.INVALID
+    elif value == model.min_value:
+        status = RangeStatus.TOO_NEAR
+    elif value == model.no_target_value:
+        status = RangeStatus.NO_RETURN
+    else:
+        status = RangeStatus.GOOD
+    distance = value * model.unit_m
+    assumed = model.assumed_speed
+    if assumed is not None:
+        distance = compensate(distance, assumed, temperature_c)
+    return status.encode(distance), status
+
+
+class MaxbotixSession:
+    """Reads one MaxSonar on ``port`` and yields :class:`RangeReading` measurements."""
+
+    def __init__(self, port: SerialPort, model: MaxbotixModel, channel: str,
+                 temperature_c: Callable[[], float]) -> None:
+        self.port = port
+        self.model = model
+        self.channels = (channel,)
+        self.temperature_c = temperature_c
+        self.decoder = MaxbotixDecoder(model)
+        self._byte_time = port.settings.byte_time_s
+        self._latency_ns = int(model.latency_s(self._byte_time) * 1e9)
+
+    def open(self) -> None:
+        self.port.open()
+        # Bytes queued while nobody listened are old: their stamps would lie.
+        self.decoder.stats.junk_bytes += self.port.discard_input()
+        self.decoder.reset()
+
+    def close(self) -> None:
+        self.port.close()
+
+    def stats(self, channel: str) -> ChannelStats:
+        s = self.decoder.stats
+        return ChannelStats(frames=s.frames, bad_frames=s.bad_frames, junk_bytes=s.junk_bytes)
+
+    def poll(self) -> list[Measurement]:
+        data, receive_ns = self.port.read_some()
+        if not data:
+            self.decoder.reset()  # silence: never complete a frame across a gap
+            return []
+        out: list[Measurement] = []
+        byte_ns = int(self._byte_time * 1e9)
+        temperature = self.temperature_c()
+        frames = self.decoder.feed_with_offsets(data)
+        for frame, end in frames:
+            frame_receive = receive_ns - (len(data) - end) * byte_ns
+            range_m, status = interpret(self.model, frame.value, temperature)
+            out.append(Measurement(self.channels[0], RangeReading(
+                range_m=range_m, status=status, raw=frame.value, raw_unit=self.model.unit,
+                stamp_mono_ns=frame_receive - self._latency_ns,
+                receive_mono_ns=frame_receive, temperature_c=temperature)))
+        return out

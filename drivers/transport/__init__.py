@@ -1,0 +1,1 @@
+"""Transports: move bytes or frames, know no protocol."""

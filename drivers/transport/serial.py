@@ -1,0 +1,177 @@
+"""Serial transport over pyserial's ``serial_for_url``.
+
+A port is a path (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``, a pseudo-terminal or a symlink
+to one) or any pyserial URL (``socket://host:port``, ``spy:///dev/ttyUSB0``, ``loop://``).
+Paths are resolved on every open, so a udev symlink that moves to a new node after a replug is
+followed. pyserial exceptions are translated to :mod:`drivers.errors` with advice.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import time
+from dataclasses import dataclass
+
+import serial
+
+from drivers.errors import DeviceNotFound, TransportError
+
+PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
+
+_ADVICE = {
+    errno.EACCES: "permission denied: add the daemon's user to the 'dialout' group",
+    errno.EBUSY: "port busy: another process (or ModemManager) holds it",
+    errno.ENODEV: "device gone (unplugged?)",
+    errno.ENOENT: "no such device (not plugged in?)",
+    errno.EIO: "I/O error (unplugged?)",
+}
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """Line settings: baud, data bits, parity (N/E/O), stop bits."""
+
+    baudrate: int = 9600
+    bytesize: int = 8
+    parity: str = "N"
+    stopbits: int = 1
+
+    @property
+    def bits_per_byte(self) -> int:
+        """Bits on the wire per byte: start + data + parity + stop."""
+        return 1 + self.bytesize + (0 if self.parity == "N" else 1) + self.stopbits
+
+    @property
+    def byte_time_s(self) -> float:
+        """Seconds one byte occupies the line."""
+        return self.bits_per_byte / self.baudrate
+
+
+def _describe(exc: BaseException) -> str:
+    code = getattr(exc, "errno", None)
+    advice = _ADVICE.get(code) if code is not None else None
+    return f"{exc} ({advice})" if advice else str(exc)
+
+
+class SerialPort:
+    """A serial port that reads with a timeout and stamps the arrival of what it read.
+
+    ``read_some`` returns ``(data, receive_mono_ns)``: the monotonic time at which ``read``
+    returned, which bounds the arrival of the last byte from above (serial has no kernel stamp).
+    """
+
+    def __init__(self, url: str, settings: SerialSettings, read_timeout_s: float = 0.1) -> None:
+        self.url = url
+        self.settings = settings
+        self.read_timeout_s = read_timeout_s
+        self._port: serial.SerialBase | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._port is not None
+
+    def open(self) -> None:
+        """Open (or reopen) the port; raises DeviceNotFound or TransportError."""
+        self.close()
+        url = self.url
+        if "://" not in url:
+            if not os.path.exists(url):
+                raise DeviceNotFound(f"{url}: no such device (not plugged in?)")
+            url = os.path.realpath(url)
+        try:
+            port = serial.serial_for_url(
+                url,
+                baudrate=self.settings.baudrate,
+                bytesize=self.settings.bytesize,
+                parity=PARITIES[self.settings.parity],
+                stopbits=self.settings.stopbits,
+                timeout=self.read_timeout_s,
+                exclusive=True if "://" not in url else None,
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
+            if getattr(exc, "errno", None) == errno.ENOENT:
+                raise DeviceNotFound(f"{self.url}: {_describe(exc)}") from exc
+            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+        self._port = port
+
+    def close(self) -> None:
+        port, self._port = self._port, None
+        if port is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                port.close()
+
+    def read_some(self, max_bytes: int = 4096) -> tuple[bytes, int]:
+        """Block up to the read timeout for at least one byte; return what is there."""
+        port = self._require()
+        try:
+            first = port.read(1)
+            if not first:
+                return b"", time.monotonic_ns()
+            waiting = port.in_waiting
+            rest = port.read(min(waiting, max_bytes - 1)) if waiting else b""
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+        return first + rest, time.monotonic_ns()
+
+    def read_exactly(self, n: int, timeout_s: float) -> tuple[bytes, int]:
+        """Read ``n`` bytes or fewer when ``timeout_s`` passes; returns (data, last read time)."""
+        deadline = time.monotonic() + timeout_s
+        data = b""
+        stamp = time.monotonic_ns()
+        port = self._require()
+        try:
+            while len(data) < n:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                port.timeout = min(remaining, self.read_timeout_s)
+                chunk = port.read(n - len(data))
+                if chunk:
+                    data += chunk
+                    stamp = time.monotonic_ns()
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+        finally:
+            if self._port is not None:
+                self._port.timeout = self.read_timeout_s
+        return data, stamp
+
+    def discard_input(self) -> int:
+        """Drop unread input; returns how many bytes were dropped."""
+        port = self._require()
+        try:
+            waiting = port.in_waiting
+            if waiting:
+                port.read(waiting)
+            return waiting
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+
+    def write(self, data: bytes) -> None:
+        port = self._require()
+        try:
+            port.write(data)
+            port.flush()
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+
+    def reset_input(self) -> None:
+        """Discard bytes received but not yet read."""
+        try:
+            self._require().reset_input_buffer()
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+
+    def _require(self) -> serial.SerialBase:
+        if self._port is None:
+            raise TransportError(f"{self.url}: port is not open")
+        return self._port
+
+    def __enter__(self) -> SerialPort:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

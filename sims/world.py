@@ -1,0 +1,450 @@
+"""A small 2-D world shared by all device twins, so every simulated sensor sees the same scene.
+
+The scene is a set of line segments (walls, box and pillar outlines) in a fixed world frame, plus
+an optional scripted robot trajectory. Sensors are placed on the robot with a mount pose and
+query the scene with :meth:`World.raycast` (laser-like rays) or :meth:`World.nearest_in_cone`
+(first echo of an ultrasonic beam cone).
+
+Units are SI throughout: metres, radians, seconds, and degrees Celsius for air temperature.
+Angles are counter-clockwise from the +x axis. No I/O, no threads, no clocks: every query is a
+pure function of its arguments (time is passed in explicitly).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "Pose2D",
+    "ScriptedPath",
+    "World",
+    "default_world",
+    "wrap_angle",
+]
+
+_TWO_PI = 2.0 * math.pi
+# A ray and a segment closer to parallel than this (sine of the angle) do not intersect properly.
+_PARALLEL_EPS = 1e-12
+# Slack on the segment parameter so a ray through a shared corner is not lost between segments.
+_S_EPS = 1e-12
+# A parallel segment within this distance [m] of a ray's line is collinear with it.
+_COLLINEAR_EPS = 1e-12
+# Points within this distance [m] outside a wedge edge (rounding) still count as inside it.
+_WEDGE_EPS = 1e-12
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap ``angle`` [rad] into [-pi, pi)."""
+    return (angle + math.pi) % _TWO_PI - math.pi
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    """A planar pose: position ``x``, ``y`` [m] and heading ``yaw`` [rad, CCW from +x]."""
+
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+
+    def compose(self, other: Pose2D) -> Pose2D:
+        """``self ⊕ other``: ``other`` (expressed in this pose's frame) in the parent frame.
+
+        The resulting yaw is wrapped into [-pi, pi).
+        """
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return Pose2D(
+            self.x + c * other.x - s * other.y,
+            self.y + s * other.x + c * other.y,
+            wrap_angle(self.yaw + other.yaw),
+        )
+
+    def inverse(self) -> Pose2D:
+        """The pose ``p`` with ``self.compose(p) == Pose2D()`` (up to rounding)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, wrap_angle(-self.yaw))
+
+    def transform_point(self, px: float, py: float) -> tuple[float, float]:
+        """Map the point (``px``, ``py``) [m] from this pose's frame into the parent frame."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return self.x + c * px - s * py, self.y + s * px + c * py
+
+    @classmethod
+    def from_degrees(cls, x: float, y: float, yaw_deg: float) -> Pose2D:
+        """Build a pose from ``x``, ``y`` [m] and a heading in degrees (stored in radians)."""
+        return cls(float(x), float(y), math.radians(yaw_deg))
+
+
+class ScriptedPath:
+    """Robot pose as a function of time: drives along closed polyline of waypoints at constant
+    speed, turning on the spot at each waypoint at a constant yaw rate; loops forever.
+
+    At ``t = 0`` the robot stands on the first waypoint facing the second. It drives each leg at
+    ``speed_m_s`` [m/s] with the leg's heading, then turns on the spot at ``yaw_rate_rad_s``
+    [rad/s] through the smaller angle to the next leg's heading (a reversal of exactly pi turns
+    counter-clockwise). After the closing leg back to the first waypoint it turns to face the
+    second waypoint again, so :meth:`pose` is continuous and periodic with period
+    :attr:`period` [s].
+
+    Consecutive coincident waypoints (including a last waypoint repeating the first) are merged.
+    A path with one distinct waypoint or with ``speed_m_s == 0`` is a stationary robot at the
+    first waypoint with yaw 0.
+    """
+
+    def __init__(
+        self,
+        waypoints: Sequence[tuple[float, float]],
+        speed_m_s: float = 0.2,
+        yaw_rate_rad_s: float = 0.5,
+    ) -> None:
+        pts = [(float(x), float(y)) for x, y in waypoints]
+        if not pts:
+            raise ValueError("a path needs at least one waypoint")
+        if not all(math.isfinite(v) for p in pts for v in p):
+            raise ValueError("waypoints must be finite")
+        if not (math.isfinite(speed_m_s) and speed_m_s >= 0.0):
+            raise ValueError(f"speed must be finite and >= 0, got {speed_m_s}")
+        if not (math.isfinite(yaw_rate_rad_s) and yaw_rate_rad_s > 0.0):
+            raise ValueError(f"yaw rate must be finite and > 0, got {yaw_rate_rad_s}")
+        self.waypoints: tuple[tuple[float, float], ...] = tuple(pts)
+        self.speed_m_s = float(speed_m_s)
+        self.yaw_rate_rad_s = float(yaw_rate_rad_s)
+
+        loop: list[tuple[float, float]] = []
+        for p in pts:
+            if not loop or p != loop[-1]:
+                loop.append(p)
+        while len(loop) > 1 and loop[-1] == loop[0]:
+            loop.pop()
+
+        # Phases as (start [s], duration [s], x0, y0, dx, dy, yaw0, dyaw); a drive has dyaw == 0,
+        # a turn has dx == dy == 0. Zero-length phases are omitted.
+        self._phases: list[tuple[float, float, float, float, float, float, float, float]] = []
+        self._starts: list[float] = []
+        self._length = 0.0
+        self._period = 0.0
+        if len(loop) < 2 or self.speed_m_s == 0.0:
+            return
+
+        n = len(loop)
+        legs = [(loop[i], loop[(i + 1) % n]) for i in range(n)]
+        headings = [math.atan2(b[1] - a[1], b[0] - a[0]) for a, b in legs]
+        t = 0.0
+        for i, (a, b) in enumerate(legs):
+            dx, dy = b[0] - a[0], b[1] - a[1]
+            length = math.hypot(dx, dy)
+            self._length += length
+            duration = length / self.speed_m_s
+            self._phases.append((t, duration, a[0], a[1], dx, dy, headings[i], 0.0))
+            t += duration
+            turn = wrap_angle(headings[(i + 1) % n] - headings[i])
+            if turn == -math.pi:
+                turn = math.pi
+            if turn != 0.0:
+                duration = abs(turn) / self.yaw_rate_rad_s
+                self._phases.append((t, duration, b[0], b[1], 0.0, 0.0, headings[i], turn))
+                t += duration
+        self._starts = [ph[0] for ph in self._phases]
+        self._period = t
+
+    @property
+    def is_stationary(self) -> bool:
+        """True when the robot never moves (one distinct waypoint or zero speed)."""
+        return not self._phases
+
+    @property
+    def period(self) -> float:
+        """Duration of one full loop [s]; 0.0 for a stationary path."""
+        return self._period
+
+    @property
+    def length(self) -> float:
+        """Distance driven in one loop [m]; 0.0 for a stationary path."""
+        return self._length
+
+    def pose(self, t: float) -> Pose2D:
+        """Robot pose at ``t`` seconds since start (any finite ``t``; negative runs backwards)."""
+        if not math.isfinite(t):
+            raise ValueError(f"time must be finite, got {t}")
+        if not self._phases:
+            x0, y0 = self.waypoints[0]
+            return Pose2D(x0, y0, 0.0)
+        tau = t % self._period
+        i = min(max(bisect.bisect_right(self._starts, tau) - 1, 0), len(self._phases) - 1)
+        start, duration, x0, y0, dx, dy, yaw0, dyaw = self._phases[i]
+        f = min(max((tau - start) / duration, 0.0), 1.0)
+        return Pose2D(x0 + f * dx, y0 + f * dy, wrap_angle(yaw0 + f * dyaw))
+
+
+def _halfplane_interval(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment, the sub-interval [lo, hi] of s in [0, 1] where ``a + b*s >= -_WEDGE_EPS``.
+
+    Empty intervals come out with ``lo > hi``.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = (-_WEDGE_EPS - a) / b
+    flat_lo = np.where(a >= -_WEDGE_EPS, 0.0, np.inf)  # b == 0: all of [0, 1] or nothing
+    lo = np.where(b > 0, np.maximum(root, 0.0), np.where(b < 0, 0.0, flat_lo))
+    hi = np.where(b < 0, np.minimum(root, 1.0), 1.0)
+    return lo, hi
+
+
+class World:
+    """Static line-segment scene plus an optional scripted robot trajectory.
+
+    ``segments`` is an (N, 4) float64 array of ``[x1, y1, x2, y2]`` [m] in the world frame
+    (read-only). ``air_temperature_c`` [degrees C] is the air temperature the acoustic twins use
+    for the speed of sound. Without a ``path`` the robot stands at the world origin with yaw 0.
+    """
+
+    def __init__(
+        self,
+        segments: ArrayLike,
+        path: ScriptedPath | None = None,
+        air_temperature_c: float = 20.0,
+    ) -> None:
+        seg = np.array(segments, dtype=np.float64)
+        if seg.size == 0:
+            seg = seg.reshape(0, 4)
+        if seg.ndim != 2 or seg.shape[1] != 4:
+            raise ValueError(f"segments must have shape (N, 4), got {seg.shape}")
+        if not np.all(np.isfinite(seg)):
+            raise ValueError("segments must be finite")
+        if not air_temperature_c > -273.15:
+            raise ValueError(f"air temperature below absolute zero: {air_temperature_c} C")
+        seg.setflags(write=False)
+        self.segments: np.ndarray = seg
+        self.path: ScriptedPath | None = path
+        self.air_temperature_c: float = float(air_temperature_c)
+        self._p = seg[:, 0:2]
+        self._e = seg[:, 2:4] - seg[:, 0:2]
+        self._e_len2 = np.einsum("ij,ij->i", self._e, self._e)
+
+    @classmethod
+    def from_polygons(
+        cls,
+        polygons: Sequence[Sequence[tuple[float, float]]],
+        path: ScriptedPath | None = None,
+        air_temperature_c: float = 20.0,
+    ) -> World:
+        """Build a world from polygon outlines (room walls, boxes), each closed automatically.
+
+        A polygon whose last vertex repeats its first is not closed twice; a two-vertex
+        "polygon" is a single segment.
+        """
+        rows: list[np.ndarray] = []
+        for poly in polygons:
+            pts = np.array(poly, dtype=np.float64).reshape(-1, 2)
+            if len(pts) > 2 and np.array_equal(pts[0], pts[-1]):
+                pts = pts[:-1]
+            if len(pts) < 2:
+                raise ValueError("a polygon needs at least two vertices")
+            ends = pts[1:] if len(pts) == 2 else np.roll(pts, -1, axis=0)
+            rows.append(np.hstack([pts[: len(ends)], ends]))
+        segments = np.vstack(rows) if rows else np.zeros((0, 4))
+        return cls(segments, path=path, air_temperature_c=air_temperature_c)
+
+    def robot_pose(self, t: float) -> Pose2D:
+        """Robot pose in the world frame at ``t`` seconds since start."""
+        return self.path.pose(t) if self.path is not None else Pose2D()
+
+    def sensor_pose(self, mount: Pose2D, t: float) -> Pose2D:
+        """World pose at time ``t`` [s] of a sensor mounted at ``mount`` in the robot frame."""
+        return self.robot_pose(t).compose(mount)
+
+    def clearance(self, x: float, y: float) -> float:
+        """Distance [m] from the point (``x``, ``y``) to the nearest segment (+inf if none)."""
+        if len(self.segments) == 0:
+            return math.inf
+        w = np.array([x, y], dtype=np.float64) - self._p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.einsum("ij,ij->i", w, self._e) / self._e_len2
+        s = np.where(self._e_len2 > 0, np.clip(s, 0.0, 1.0), 0.0)
+        d = w - s[:, None] * self._e
+        return float(np.sqrt(np.einsum("ij,ij->i", d, d)).min())
+
+    def raycast(self, origin: Pose2D, angles: ArrayLike, max_range: float) -> np.ndarray:
+        """Ranges [m] along rays from ``origin`` to the first segment hit.
+
+        ``angles`` [rad] are relative to ``origin.yaw``; the result is float64 with the shape of
+        ``angles``, +inf where nothing is hit within ``max_range`` [m] (a hit at exactly
+        ``max_range`` counts). A ray starting on a segment reads 0. A ray running along a
+        segment hits its nearer end. Vectorised over rays x segments.
+        """
+        if not max_range >= 0.0:
+            raise ValueError(f"max_range must be >= 0, got {max_range}")
+        rel = np.asarray(angles, dtype=np.float64)
+        shape = rel.shape
+        a = origin.yaw + rel.reshape(-1)
+        out = np.full(a.shape, np.inf)
+        if len(self.segments) == 0 or a.size == 0:
+            return out.reshape(shape)
+
+        dx = np.cos(a)[:, None]
+        dy = np.sin(a)[:, None]
+        wx = (self._p[:, 0] - origin.x)[None, :]
+        wy = (self._p[:, 1] - origin.y)[None, :]
+        ex = self._e[None, :, 0]
+        ey = self._e[None, :, 1]
+        e_len = np.sqrt(self._e_len2)[None, :]
+
+        # Solve origin + t*d = p + s*e with 2-D cross products.
+        denom = dx * ey - dy * ex
+        t_num = wx * ey - wy * ex
+        s_num = wx * dy - wy * dx  # also the signed distance of p from the ray's line
+        parallel = np.abs(denom) <= _PARALLEL_EPS * e_len
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = t_num / denom
+            s = s_num / denom
+            hit = ~parallel & (t >= 0.0) & (s >= -_S_EPS) & (s <= 1.0 + _S_EPS)
+        dist = np.where(hit, t, np.inf)
+
+        collinear = parallel & (np.abs(s_num) <= _COLLINEAR_EPS)
+        if collinear.any():
+            t0 = wx * dx + wy * dy
+            t1 = (wx + ex) * dx + (wy + ey) * dy
+            straddles = (np.minimum(t0, t1) <= 0.0) & (np.maximum(t0, t1) >= 0.0)
+            ahead = (t0 > 0.0) & (t1 > 0.0)
+            tc = np.where(straddles, 0.0, np.where(ahead, np.minimum(t0, t1), np.inf))
+            dist = np.where(collinear, tc, dist)
+
+        out = dist.min(axis=1)
+        out[out > max_range] = np.inf
+        return out.reshape(shape)
+
+    def nearest_in_cone(
+        self,
+        origin: Pose2D,
+        half_angle: float,
+        max_range: float,
+        max_incidence: float | None = None,
+    ) -> float:
+        """Exact distance [m] from ``origin`` to the nearest segment point inside a beam wedge.
+
+        The wedge is the set of directions ``[origin.yaw - half_angle, origin.yaw + half_angle]``
+        [rad] from ``origin`` (``half_angle >= pi`` is the whole plane). Each segment is clipped
+        to the wedge and the closest point of each clipped piece is taken (perpendicular foot,
+        segment end or clip point on a wedge edge); the minimum over all segments is returned if
+        it is within ``max_range`` [m], else +inf. This is the first echo of an ultrasonic cone:
+        the nearest point in the wedge is never hidden by another surface. Points within 1e-12 m
+        outside a wedge edge still count (so points exactly on an edge survive rounding).
+
+        Specular model (``max_incidence`` [rad], e.g. Webots' 22.5 deg): a surface point only
+        echoes when the angle between the ray to it and the segment's normal (either side) is
+        ``<= max_incidence``. On a segment at perpendicular distance ``d`` from the origin that
+        is the chord within ``d * tan(max_incidence)`` of the perpendicular foot, so the clipping
+        stays exact. ``max_incidence >= pi/2`` accepts everything. Zero-length segments (point
+        scatterers) have no normal and always echo. Surfaces that do not echo are treated as
+        acoustically transparent (they do not shadow echoing surfaces behind them).
+        """
+        if not half_angle >= 0.0:
+            raise ValueError(f"half_angle must be >= 0, got {half_angle}")
+        if not max_range >= 0.0:
+            raise ValueError(f"max_range must be >= 0, got {max_range}")
+        if max_incidence is not None and not max_incidence >= 0.0:
+            raise ValueError(f"max_incidence must be >= 0, got {max_incidence}")
+        if len(self.segments) == 0:
+            return math.inf
+
+        # Segments in the sensor frame: origin at the apex, beam axis along +x.
+        c, s = math.cos(origin.yaw), math.sin(origin.yaw)
+        wx = self._p[:, 0] - origin.x
+        wy = self._p[:, 1] - origin.y
+        px, py = c * wx + s * wy, -s * wx + c * wy
+        ex = c * self._e[:, 0] + s * self._e[:, 1]
+        ey = -s * self._e[:, 0] + c * self._e[:, 1]
+        e_len2 = self._e_len2
+        has_len = e_len2 > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_foot = np.where(has_len, -(px * ex + py * ey) / e_len2, 0.0)
+
+        zeros = np.zeros_like(px)
+        ones = np.ones_like(px)
+        intervals: list[tuple[np.ndarray, np.ndarray]]
+        if half_angle >= math.pi:
+            intervals = [(zeros, ones)]
+        else:
+            ch, sh = math.cos(half_angle), math.sin(half_angle)
+            # Left of the lower edge direction and right of the upper edge direction.
+            lower = _halfplane_interval(sh * px + ch * py, sh * ex + ch * ey)
+            upper = _halfplane_interval(sh * px - ch * py, sh * ex - ch * ey)
+            if half_angle <= math.pi / 2:
+                # Convex wedge: intersection, plus x >= 0 so a zero-width wedge is a ray.
+                front = _halfplane_interval(px, ex)
+                lo = np.maximum(np.maximum(lower[0], upper[0]), front[0])
+                hi = np.minimum(np.minimum(lower[1], upper[1]), front[1])
+                intervals = [(lo, hi)]
+            else:
+                # Reflex wedge: union of the two half-planes.
+                intervals = [lower, upper]
+
+        if max_incidence is not None and max_incidence < math.pi / 2:
+            e_len = np.sqrt(e_len2)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d_perp = np.abs(px * ey - py * ex) / e_len
+                half_width = d_perp * math.tan(max_incidence) / e_len
+            inc_lo = np.where(has_len, s_foot - half_width, 0.0)
+            inc_hi = np.where(has_len, s_foot + half_width, 1.0)
+            intervals = [(np.maximum(lo, inc_lo), np.minimum(hi, inc_hi)) for lo, hi in intervals]
+
+        best = math.inf
+        for lo, hi in intervals:
+            valid = lo <= hi
+            if not valid.any():
+                continue
+            sc = np.minimum(np.maximum(s_foot, lo), hi)
+            d = np.hypot(px + sc * ex, py + sc * ey)
+            best = min(best, float(d[valid].min()))
+        return best if best <= max_range else math.inf
+
+
+def _box(
+    cx: float, cy: float, half_w: float, half_h: float, yaw: float = 0.0
+) -> list[tuple[float, float]]:
+    """Corners [m] of a rectangle centred at (cx, cy), rotated by ``yaw`` [rad]."""
+    frame = Pose2D(cx, cy, yaw)
+    corners = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
+    return [frame.transform_point(sx * half_w, sy * half_h) for sx, sy in corners]
+
+
+def _regular_polygon(cx: float, cy: float, radius: float, n: int) -> list[tuple[float, float]]:
+    """Vertices of a regular ``n``-gon of circumradius ``radius`` [m] centred at (cx, cy)."""
+    return [
+        (cx + radius * math.cos(_TWO_PI * k / n), cy + radius * math.sin(_TWO_PI * k / n))
+        for k in range(n)
+    ]
+
+
+DEFAULT_LOOP: tuple[tuple[float, float], ...] = (
+    (1.0, 1.0),
+    (5.0, 1.1),
+    (5.0, 2.9),
+    (3.0, 3.2),
+    (1.0, 2.9),
+)
+"""Waypoints [m] of the default robot loop; >= 0.4 m clear of every obstacle."""
+
+
+def default_world() -> World:
+    """A 6 m x 4 m room (origin at the room's lower-left corner), three box obstacles and a
+    pillar polygon inside, robot driving slowly (0.15 m/s) on a scripted loop that keeps it
+    >= 0.4 m from every obstacle, so ranges change over time. 20 C air.
+
+    Concretely: three boxes (one against the bottom wall, one rotated 20 deg in the middle, one
+    in the top-right corner) and an octagonal pillar of 0.2 m circumradius; the robot drives the
+    pentagon :data:`DEFAULT_LOOP` at 0.15 m/s and turns at 0.3 rad/s. 24 segments in all.
+    """
+    polygons = [
+        [(0.0, 0.0), (6.0, 0.0), (6.0, 4.0), (0.0, 4.0)],  # room walls
+        _box(3.0, 0.225, 0.4, 0.225),  # box against the bottom wall
+        _box(2.9, 2.05, 0.5, 0.3, math.radians(20.0)),  # rotated box in the middle
+        _box(5.675, 3.675, 0.275, 0.275),  # box in the top-right corner
+        _regular_polygon(4.2, 2.0, 0.2, 8),  # pillar
+    ]
+    path = ScriptedPath(DEFAULT_LOOP, speed_m_s=0.15, yaw_rate_rad_s=0.3)
+    return World.from_polygons(polygons, path=path, air_temperature_c=20.0)
