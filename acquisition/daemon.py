@@ -1,7 +1,7 @@
 """The composition root: config -> twins -> bus -> supervisors, and the main loop.
 
-The main loop turns twice a second: it tells systemd ``READY=1`` once every link has made
-its first connection attempt (an absent device does not hold start-up hostage), a one-line
+The main loop turns twice a second: it tells systemd ``READY=1`` once every device streams or
+has failed its first attempt (an absent device does not hold start-up hostage), a one-line
 ``STATUS=``, and ``WATCHDOG=1`` only while healthy: every supervisor thread checked in within
 ``HEARTBEAT_LIMIT_S`` and the Zenoh session is open. Diagnostics go out once a second per
 device, and at once when a device changes state.
@@ -19,7 +19,7 @@ import zenoh
 from acquisition import messages
 from acquisition.bus import JsonQueryable, open_session
 from acquisition.config import Config
-from acquisition.device import STREAMING, DeviceRuntime
+from acquisition.device import BACKOFF, STOPPED, STREAMING, DeviceRuntime
 from acquisition.registry import SessionContext, get_kind, links
 from acquisition.sdnotify import Notifier
 from acquisition.supervisor import LinkSupervisor
@@ -86,8 +86,8 @@ class Daemon:
         for (kind_name, link), configs in links(self.config).items():
             kind = get_kind(kind_name)
             port = self.twins.port_for(configs[0]) or configs[0].params.get("port", "")
-            runtimes = [DeviceRuntime(c, kind, prefix, self.session, self.clock.to_wall_ns)
-                        for c in configs]
+            runtimes = [DeviceRuntime(c, kind, prefix, self.session, self.clock.to_wall_ns,
+                                      len(configs)) for c in configs]
             for runtime in runtimes:
                 self.devices[runtime.name] = runtime
             ctx = SessionContext(temperature_c=self.temperatures.__getitem__,
@@ -175,8 +175,9 @@ class Daemon:
     def _tick(self) -> None:
         line = self.status_line()
         if not self._ready_sent:
-            attempted = all(s.attempts > 0 for s in self.supervisors)
-            if attempted or time.monotonic() - self.started_at > READY_TIMEOUT_S:
+            # Up = streaming, or the first attempt failed (absent devices are retried later).
+            settled = all(d.state in (STREAMING, BACKOFF, STOPPED) for d in self.devices.values())
+            if settled or time.monotonic() - self.started_at > READY_TIMEOUT_S:
                 self._ready_sent = True
                 self.notifier.ready(line)
                 log.info("ready: %s", line)

@@ -48,13 +48,14 @@ class DeviceRuntime:
     """Everything the daemon knows about one device while it runs."""
 
     def __init__(self, config: DeviceConfig, kind: DeviceKind, prefix: str,
-                 session: zenoh.Session | None, to_wall_ns: Callable[[int], int]) -> None:
+                 session: zenoh.Session | None, to_wall_ns: Callable[[int], int],
+                 link_size: int = 1) -> None:
         self.config = config
         self.kind = kind
         self.name = config.name
         self.key = f"{prefix}/{config.kind}/{config.name}"
         self.to_wall_ns = to_wall_ns
-        self.period_s = kind.period_s(config)
+        self.period_s = kind.period_s(config, link_size)
         self.stale_timeout_s = config.stale_timeout_s or max(0.5, 5 * self.period_s)
         self.publishers = {} if session is None else {
             stream: StreamPublisher(session, f"{self.key}/{stream}", msgtype)

@@ -121,7 +121,7 @@ class MaxbotixKind(_SerialRanger):
     def link_id(self, device: DeviceConfig) -> str:
         return device.name
 
-    def period_s(self, device: DeviceConfig) -> float:
+    def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return MODELS[device.params["model"]].period_s
 
     def _fov(self, device: DeviceConfig) -> float:
@@ -176,8 +176,10 @@ class Srf02Kind(_SerialRanger):
     def link_id(self, device: DeviceConfig) -> str:
         return device.params["port"] or ("twin-line" if device.twin else device.name)
 
-    def period_s(self, device: DeviceConfig) -> float:
-        return device.params["ranging_time_s"] + 0.01
+    def period_s(self, device: DeviceConfig, link_size: int) -> float:
+        # Sensors on a line fire in turn: ranging time, plus 2 commands and a 2-byte reply
+        # at 8N2 (4 x 2.3 ms), for every sensor on the line.
+        return (device.params["ranging_time_s"] + 4 * 2 * 11 / 9600) * link_size
 
     def build_session(self, devices: Sequence[DeviceConfig], port: str,
                       ctx: SessionContext) -> srf02_session.Srf02LineSession:
