@@ -38,9 +38,13 @@ def zenoh_config(bus: BusConfig, as_tool: bool = False) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
         if as_tool:
-            conf.insert_json5("mode", json.dumps("client"))
+            # A peer that listens nowhere and keeps retrying its connects, so a tool
+            # started before the daemon (or across a daemon restart) still gets through.
+            conf.insert_json5("mode", json.dumps("peer"))
             conf.insert_json5("connect/endpoints",
                               json.dumps([*map(_connectable, bus.listen), *bus.connect]))
+            conf.insert_json5("connect/retry", json.dumps(
+                {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
             conf.insert_json5("listen/endpoints", json.dumps([]))
         else:
             conf.insert_json5("mode", json.dumps(bus.mode))

@@ -13,6 +13,7 @@ no reply), 2 on a bad command line or config.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -51,8 +52,13 @@ def _setup_logging(verbose: bool) -> None:
     root.setLevel(logging.DEBUG if verbose else logging.INFO)
 
 
-def _load(path: str | None) -> config_mod.Config:
-    return config_mod.load(path) if path else config_mod.load_default()
+def _load(path: str | None, listen: str | None = None) -> config_mod.Config:
+    """The config file (or the built-in robot), with ``--listen`` overriding [bus] listen."""
+    config = config_mod.load(path) if path else config_mod.load_default()
+    if listen:
+        bus = dataclasses.replace(config.bus, listen=(listen,))
+        config = dataclasses.replace(config, bus=bus)
+    return config
 
 
 def _install_signals(stop: threading.Event, reload: threading.Event | None = None) -> None:
@@ -67,10 +73,11 @@ def _install_signals(stop: threading.Event, reload: threading.Event | None = Non
 
 # --- run ------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
+    args_listen = args.listen
     from acquisition.daemon import Daemon
     from acquisition.sdnotify import Notifier
 
-    config = _load(args.config)
+    config = _load(args.config, args_listen)
     notifier = Notifier()
     stop = threading.Event()
     reload = threading.Event()
@@ -98,7 +105,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
         if args.config:
             try:
-                config = config_mod.load(args.config)
+                config = _load(args.config, args_listen)
                 log.info("reloaded %s", args.config)
             except ConfigError as exc:
                 log.error("reload refused, keeping the running config: %s", exc)
@@ -207,11 +214,12 @@ def describe_sample(sample: Any) -> dict[str, Any]:
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
+    args_listen = args.listen
     import queue
 
     from acquisition.bus import open_session
 
-    config = _load(args.config)
+    config = _load(args.config, args_listen)
     stop = threading.Event()
     _install_signals(stop)
     samples: queue.Queue[Any] = queue.Queue(maxsize=10000)
@@ -250,9 +258,10 @@ def cmd_echo(args: argparse.Namespace) -> int:
 
 # --- status ---------------------------------------------------------------------------
 def cmd_status(args: argparse.Namespace) -> int:
+    args_listen = args.listen
     from acquisition.bus import open_session
 
-    config = _load(args.config)
+    config = _load(args.config, args_listen)
     key = f"{config.bus.prefix}/daemon/status"
     replies = []
     with open_session(config.bus, as_tool=True) as session:
@@ -282,9 +291,10 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 # --- worker ---------------------------------------------------------------------------
 def cmd_worker(args: argparse.Namespace) -> int:
+    args_listen = args.listen
     from processing.runner import run_worker
 
-    config = _load(args.config)
+    config = _load(args.config, args_listen)
     stop = threading.Event()
     _install_signals(stop)
     return run_worker(args.name, config, stop, args.duration)
@@ -298,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the acquisition daemon")
     run.add_argument("--config", help="TOML config (default: the built-in simulated robot)")
     run.add_argument("--duration", type=float, help="stop after this many seconds")
+    run.add_argument("--listen", metavar="ENDPOINT",
+                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
     run.set_defaults(func=cmd_run)
 
     sim = sub.add_parser("sim", help="serve only the twins, as devices a daemon can open")
@@ -310,18 +322,24 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_argument("--json", action="store_true", help="one JSON object per sample")
     echo.add_argument("--timeout", type=float, help="give up after this many seconds")
     echo.add_argument("--config", help="config whose [bus] to connect to")
+    echo.add_argument("--listen", metavar="ENDPOINT",
+                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
     echo.set_defaults(func=cmd_echo)
 
     status = sub.add_parser("status", help="ask the running daemon for every device's state")
     status.add_argument("--config", help="config whose [bus] to connect to")
     status.add_argument("--json", action="store_true")
     status.add_argument("--timeout", type=float, default=3.0)
+    status.add_argument("--listen", metavar="ENDPOINT",
+                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
     status.set_defaults(func=cmd_status)
 
     worker = sub.add_parser("worker", help="run a processing worker on the bus")
     worker.add_argument("name", help="worker name (see processing.runner.WORKERS)")
     worker.add_argument("--config", help="config whose [bus] to connect to")
     worker.add_argument("--duration", type=float)
+    worker.add_argument("--listen", metavar="ENDPOINT",
+                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
     worker.set_defaults(func=cmd_worker)
     return parser
 

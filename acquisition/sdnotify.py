@@ -32,8 +32,10 @@ class Notifier:
         text = "\n".join(f"{k}={v}" for k, v in fields.items())
         try:
             with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock:
+                # Never block the main loop on a receiver that does not read.
+                sock.setblocking(False)
                 sock.connect(self.address)
-                sock.sendall(text.encode())
+                sock.send(text.encode())
         except OSError:
             return False
         return True

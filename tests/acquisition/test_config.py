@@ -1,0 +1,142 @@
+"""Config validation: every error names the file, the device and the key; exit status 2."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import pytest
+
+from acquisition import cli
+from acquisition.config import (
+    BUS_KEYS,
+    COMMON_DEVICE_KEYS,
+    FAULT_KEYS,
+    SIM_KEYS,
+    load,
+    load_default,
+)
+from acquisition.errors import ConfigError
+from acquisition.registry import get_kind, kind_names
+
+GOOD = """
+[bus]
+prefix = "bot1"
+listen = ["tcp/127.0.0.1:17448"]
+
+[[device]]
+name = "front"
+kind = "maxbotix"
+model = "LV"
+port = "/dev/ttyUSB0"
+
+[[device]]
+name = "rear_a"
+kind = "srf02"
+address = 1
+port = "/dev/ttyUSB1"
+
+[[device]]
+name = "rear_b"
+kind = "srf02"
+address = 2
+port = "/dev/ttyUSB1"
+unit = "cm"
+"""
+
+
+def write(tmp_path: pathlib.Path, text: str) -> str:
+    path = tmp_path / "percept.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_good_config_loads(tmp_path):
+    config = load(write(tmp_path, GOOD))
+    assert config.bus.prefix == "bot1"
+    assert [d.name for d in config.devices] == ["front", "rear_a", "rear_b"]
+    assert config.devices[0].params["model"] == "LV"
+    assert config.devices[0].frame_id == "front"
+    assert config.devices[2].params["unit"] == "cm"
+    assert config.devices[1].params["unit"] == "us"
+
+
+def test_defaults_keep_the_bus_on_loopback(tmp_path):
+    config = load(write(tmp_path, '[[device]]\nname="a"\nkind="maxbotix"\nmodel="XL"\n'
+                                  'port="/dev/x"\n'))
+    assert config.bus.listen == ("tcp/127.0.0.1:7448",)
+    assert config.bus.connect == ()
+    assert config.bus.multicast_scouting is False
+
+
+def test_the_built_in_robot_is_all_twins():
+    config = load_default()
+    assert len(config.devices) == 8
+    assert all(d.twin for d in config.devices)
+
+
+@pytest.mark.parametrize(("edit", "device", "key", "words"), [
+    (lambda t: t.replace('kind = "maxbotix"', 'kind = "lidar9000"'), "front", "kind",
+     "unknown kind"),
+    (lambda t: t.replace('model = "LV"\n', ""), "front", "model", "missing"),
+    (lambda t: t.replace("address = 1", 'address = "1"'), "rear_a", "address", "integer"),
+    (lambda t: t.replace("address = 1", "address = 16"), "rear_a", "address", "between"),
+    (lambda t: t.replace('name = "rear_b"', 'name = "front"'), "front", "name", "duplicate"),
+    (lambda t: t.replace('model = "LV"', 'model = "EZ9"'), "front", "model", "one of"),
+    (lambda t: t.replace('port = "/dev/ttyUSB0"', ""), "front", "port", "missing"),
+    (lambda t: t.replace("address = 2", "address = 1"), "rear_b", "address", "already used"),
+    (lambda t: t.replace('unit = "cm"', 'unit = "cm"\nspeed = 3'), "rear_b", "speed",
+     "unknown key"),
+    (lambda t: t.replace('name = "front"', 'name = "front/*"'), "front/*", "name", "key chunk"),
+    (lambda t: t.replace('prefix = "bot1"', 'prefix = "bot/**"'), None, "bus.prefix",
+     "wildcards"),
+    (lambda t: t.replace('listen = ["tcp/127.0.0.1:17448"]', 'listen = "tcp/1.2.3.4:1"'), None,
+     "bus.listen", "array"),
+    (lambda t: t + '\n[sim]\nspeed_m_s = "fast"\n', None, "sim.speed_m_s", "number"),
+])
+def test_each_error_names_file_device_and_key(tmp_path, edit, device, key, words):
+    path = write(tmp_path, edit(GOOD))
+    with pytest.raises(ConfigError) as caught:
+        load(path)
+    error = caught.value
+    assert error.path == path and error.key == key and error.device == device
+    text = str(error)
+    assert path in text and f"key {key!r}" in text and words in text
+    if device is not None:
+        assert f"device {device!r}" in text
+
+
+def test_unreadable_and_invalid_files(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load(str(tmp_path / "missing.toml"))
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load(write(tmp_path, "[[device]\nname ="))
+    if os.geteuid() != 0:  # root reads anything
+        path = write(tmp_path, GOOD)
+        os.chmod(path, 0)
+        with pytest.raises(ConfigError, match="cannot read"):
+            load(path)
+
+
+def test_zenoh_config_must_exist(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        load(write(tmp_path, GOOD.replace('prefix = "bot1"',
+                                          'prefix = "bot1"\nzenoh_config = "z.json5"')))
+    assert caught.value.key == "bus.zenoh_config"
+
+
+def test_cli_exits_2_with_the_message(tmp_path, capsys):
+    path = write(tmp_path, GOOD.replace('model = "LV"\n', ""))
+    assert cli.main(["run", "--config", path]) == 2
+    err = capsys.readouterr().err
+    assert "config error" in err and path in err and "'front'" in err and "'model'" in err
+    assert cli.main(["status", "--config", str(tmp_path / "nope.toml")]) == 2
+
+
+def test_every_key_is_documented_in_the_readme():
+    readme = (pathlib.Path(__file__).parents[2] / "README.md").read_text()
+    keys = [*BUS_KEYS, *SIM_KEYS, *COMMON_DEVICE_KEYS, *FAULT_KEYS]
+    for kind in kind_names():
+        keys += get_kind(kind).keys
+    missing = sorted({k.name for k in keys if f"`{k.name}`" not in readme})
+    assert not missing, f"README.md does not document: {missing}"
