@@ -23,6 +23,7 @@ import contextlib
 import json
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -38,13 +39,12 @@ def zenoh_config(bus: BusConfig, as_tool: bool = False) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
         if as_tool:
-            # A peer that listens nowhere and keeps retrying its connects, so a tool
-            # started before the daemon (or across a daemon restart) still gets through.
-            conf.insert_json5("mode", json.dumps("peer"))
+            # A client of the daemon's router: it listens nowhere, and the router routes
+            # between it and every other tool or worker. Once connected, Zenoh reconnects
+            # by itself across a daemon restart.
+            conf.insert_json5("mode", json.dumps("client"))
             conf.insert_json5("connect/endpoints",
                               json.dumps([*map(_connectable, bus.listen), *bus.connect]))
-            conf.insert_json5("connect/retry", json.dumps(
-                {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
             conf.insert_json5("listen/endpoints", json.dumps([]))
         else:
             conf.insert_json5("mode", json.dumps(bus.mode))
@@ -61,12 +61,27 @@ def _connectable(endpoint: str) -> str:
     return (endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]"))
 
 
-def open_session(bus: BusConfig, as_tool: bool = False) -> zenoh.Session:
+def open_session(bus: BusConfig, as_tool: bool = False, wait_s: float | None = 0.0,
+                 stop: threading.Event | None = None) -> zenoh.Session:
+    """Open the daemon's session, or (``as_tool``) a client session to the daemon.
+
+    A client cannot open until it reaches the daemon: it retries with back-off for
+    ``wait_s`` seconds (None: until ``stop`` is set), then raises BusError.
+    """
     zenoh.init_log_from_env_or("error")
-    try:
-        return zenoh.open(zenoh_config(bus, as_tool))
-    except zenoh.ZError as exc:
-        raise BusError(f"cannot open the Zenoh session: {exc}") from exc
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    delay = 0.05
+    stop = stop or threading.Event()
+    while True:
+        try:
+            return zenoh.open(zenoh_config(bus, as_tool))
+        except zenoh.ZError as exc:
+            error = exc
+        if not as_tool or (deadline is not None and time.monotonic() + delay > deadline):
+            raise BusError(f"cannot open the Zenoh session: {error}")
+        if stop.wait(delay):
+            raise BusError("stopped while waiting for the daemon")
+        delay = min(delay * 2, 1.0)
 
 
 class StreamPublisher:

@@ -61,51 +61,56 @@ def _load(path: str | None, listen: str | None = None) -> config_mod.Config:
     return config
 
 
-def _install_signals(stop: threading.Event, reload: threading.Event | None = None) -> None:
+def _install_signals(stop: threading.Event) -> None:
     def on_stop(signum: int, frame: object) -> None:
         stop.set()
 
     signal.signal(signal.SIGINT, on_stop)
     signal.signal(signal.SIGTERM, on_stop)
-    if reload is not None:
-        signal.signal(signal.SIGHUP, lambda signum, frame: reload.set())
 
 
 # --- run ------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
-    args_listen = args.listen
     from acquisition.daemon import Daemon
     from acquisition.sdnotify import Notifier
 
-    config = _load(args.config, args_listen)
+    config = _load(args.config, args.listen)
     notifier = Notifier()
     stop = threading.Event()
-    reload = threading.Event()
-    _install_signals(stop, reload)
+    current: list[Daemon] = []
+
+    def on_stop(signum: int, frame: object) -> None:
+        stop.set()
+        for daemon in current:
+            daemon.stop_event.set()
+
+    def on_reload(signum: int, frame: object) -> None:
+        for daemon in current:
+            daemon.reload_requested.set()
+
+    signal.signal(signal.SIGINT, on_stop)
+    signal.signal(signal.SIGTERM, on_stop)
+    signal.signal(signal.SIGHUP, on_reload)
     deadline = None if args.duration is None else time.monotonic() + args.duration
     while True:
         daemon = Daemon(config, notifier)
-        daemon.stop_event = stop
-        daemon.reload_requested = reload
+        current[:] = [daemon]
         try:
             daemon.start()
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             daemon.run(remaining)
         finally:
-            if not reload.is_set():
+            reloading = daemon.reload_requested.is_set() and not stop.is_set()
+            if reloading:
+                notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
+            else:
                 notifier.stopping()
-            # Stop this run's threads without setting the shared stop event on a reload.
-            daemon.stop_event = threading.Event() if reload.is_set() else stop
-            for supervisor in daemon.supervisors:
-                supervisor.stop_event = daemon.stop_event
             daemon.shutdown()
-        if not reload.is_set() or stop.is_set():
+        if not reloading:
             return 0
-        reload.clear()
-        notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
         if args.config:
             try:
-                config = _load(args.config, args_listen)
+                config = _load(args.config, args.listen)
                 log.info("reloaded %s", args.config)
             except ConfigError as exc:
                 log.error("reload refused, keeping the running config: %s", exc)
@@ -214,17 +219,16 @@ def describe_sample(sample: Any) -> dict[str, Any]:
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
-    args_listen = args.listen
     import queue
 
     from acquisition.bus import open_session
 
-    config = _load(args.config, args_listen)
+    config = _load(args.config, args.listen)
     stop = threading.Event()
     _install_signals(stop)
     samples: queue.Queue[Any] = queue.Queue(maxsize=10000)
     received = 0
-    with open_session(config.bus, as_tool=True) as session:
+    with open_session(config.bus, as_tool=True, wait_s=args.timeout, stop=stop) as session:
         subscriber = session.declare_subscriber(args.keyexpr, samples.put)
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         try:
@@ -258,13 +262,12 @@ def cmd_echo(args: argparse.Namespace) -> int:
 
 # --- status ---------------------------------------------------------------------------
 def cmd_status(args: argparse.Namespace) -> int:
-    args_listen = args.listen
     from acquisition.bus import open_session
 
-    config = _load(args.config, args_listen)
+    config = _load(args.config, args.listen)
     key = f"{config.bus.prefix}/daemon/status"
     replies = []
-    with open_session(config.bus, as_tool=True) as session:
+    with open_session(config.bus, as_tool=True, wait_s=args.timeout) as session:
         for reply in session.get(key, timeout=args.timeout):
             if reply.ok is not None:
                 replies.append(json.loads(reply.ok.payload.to_bytes()))
@@ -291,10 +294,9 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 # --- worker ---------------------------------------------------------------------------
 def cmd_worker(args: argparse.Namespace) -> int:
-    args_listen = args.listen
     from processing.runner import run_worker
 
-    config = _load(args.config, args_listen)
+    config = _load(args.config, args.listen)
     stop = threading.Event()
     _install_signals(stop)
     return run_worker(args.name, config, stop, args.duration)

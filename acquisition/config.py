@@ -38,7 +38,9 @@ def _prefix_safe(value: Any) -> str | None:
 
 BUS_KEYS = (
     Key("prefix", (str,), "robot", "first chunks of every key expression", _prefix_safe),
-    Key("mode", (str,), "peer", "Zenoh mode: peer, client or router",
+    Key("mode", (str,), "router",
+        "Zenoh mode of the daemon: router (routes for the tools and workers that connect), "
+        "peer or client",
         schema.one_of("peer", "client", "router")),
     Key("listen", (list,), [DEFAULT_LISTEN],
         "Zenoh endpoints to listen on; loopback only by default", schema.list_of(str)),
@@ -92,7 +94,7 @@ FAULT_KEYS = (
 @dataclass(frozen=True)
 class BusConfig:
     prefix: str = "robot"
-    mode: str = "peer"
+    mode: str = "router"
     listen: tuple[str, ...] = (DEFAULT_LISTEN,)
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False

@@ -44,7 +44,7 @@ def run_range_filter(config: Config, stop: threading.Event, duration: float | No
     publishers: dict[str, StreamPublisher] = {}
     counts = {"in": 0, "out": 0, "rejected": 0}
     deadline = None if duration is None else time.monotonic() + duration
-    with open_session(config.bus, as_tool=True) as session:
+    with open_session(config.bus, as_tool=True, wait_s=None, stop=stop) as session:
         def enqueue(sample: Any) -> None:
             try:
                 samples.put_nowait(sample)

@@ -95,7 +95,7 @@ def robot(tmp_path):
     daemon = Proc("run", "--config", str(config_path),
                   env={"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "2000000"})
     bus = BusConfig(prefix=prefix, listen=(endpoint,))
-    session = open_session(bus, as_tool=True)
+    session = open_session(bus, as_tool=True, wait_s=20)
     yield {"sim": sim, "daemon": daemon, "session": session, "prefix": prefix,
            "config": str(config_path), "notify": notify, "ports": ports}
     session.close()
@@ -241,3 +241,16 @@ def test_silence_marks_stale_then_recovers(robot):
     samples.get(timeout=10)   # publishing resumes by itself
     wait_for(lambda: status(robot)["front"]["state"] == "STREAMING", 10, "front to stream")
     subscriber.undeclare()
+
+
+def test_sighup_reloads_and_keeps_streaming(robot):
+    notify, daemon = robot["notify"], robot["daemon"]
+    notify.wait_for("READY=1", timeout=20)
+    daemon.process.send_signal(signal.SIGHUP)
+    notify.wait_for("RELOADING=1", timeout=10)
+    count = len(notify.messages)
+    wait_for(lambda: any("READY=1" in m for m in notify.messages[count:]), 20, "READY after reload")
+    subscriber, samples = subscribe(robot["session"], f"{robot['prefix']}/maxbotix/front/range")
+    samples.get(timeout=10)
+    subscriber.undeclare()
+    assert daemon.stop(signal.SIGTERM) == 0

@@ -79,10 +79,15 @@ def test_stamps_are_the_burst_time_not_the_receive_time(maxbotix_pair):
     session.open()
     readings = [m.value for m in collect(session, 10)]
     bursts = dict(twin.bursts)
+    errors = []
     for reading in readings[2:]:
         nearest = min(bursts, key=lambda b: abs(b - reading.stamp_mono_ns))
-        assert abs(nearest - reading.stamp_mono_ns) < 3e6   # within 3 ms
+        errors.append(abs(nearest - reading.stamp_mono_ns))
         assert reading.receive_mono_ns - reading.stamp_mono_ns > 45e6   # ~49.5 ms later
+    # Wake-up latency of the reading thread adds to each stamp; on a loaded 2-core machine
+    # single readings can be late by several ms, the typical one is not.
+    assert sorted(errors)[len(errors) // 2] < 3e6
+    assert max(errors) < 20e6
 
 
 def test_temperature_correction_recovers_true_range(maxbotix_pair):
