@@ -138,6 +138,12 @@ class MaxbotixDecoder:
             self.stats.junk_bytes += 1
         self._restart(False)
 
+    def bytes_needed(self) -> int:
+        """The fewest bytes that could complete the next frame (a read threshold)."""
+        if not self._in_frame:
+            return self.model.frame_length
+        return self.model.digits - len(self._digits) + 1
+
     def feed(self, data: bytes) -> list[MaxbotixFrame]:
         return [frame for frame, _ in self.feed_with_offsets(data)]
 

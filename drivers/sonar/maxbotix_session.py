@@ -7,8 +7,12 @@ took ``frame_length * byte_time`` on the wire, so
 
     stamp = receive - (transmit_offset + frame_length * byte_time)
 
-which is the burst time. When several frames arrive in one read (the host was late), each
-frame's receive time is backed off by the wire time of the bytes that followed it.
+which is the burst time. The port wakes the reader once a frame's worth of bytes is
+buffered (termios VMIN), not per byte; when a read returns bytes past a frame's CR (the
+host was late, or the stream is not aligned to frames after a stray byte), that frame's
+receive time is backed off by the wire time of the bytes that followed it. After each read
+the threshold is set to the bytes the partial frame still needs, so reads realign to frame
+ends after a stray byte instead of waking mid-way through the next frame.
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ class MaxbotixSession:
         # Bytes queued while nobody listened are old: their stamps would lie.
         self.decoder.stats.junk_bytes += self.port.discard_input()
         self.decoder.reset()
+        self.port.set_wake_threshold(self.decoder.bytes_needed())
 
     def close(self) -> None:
         self.port.close()
@@ -71,11 +76,14 @@ class MaxbotixSession:
         data, receive_ns = self.port.read_some()
         if not data:
             self.decoder.reset()  # silence: never complete a frame across a gap
+            self.port.set_wake_threshold(self.decoder.bytes_needed())
             return []
         out: list[Measurement] = []
         byte_ns = int(self._byte_time * 1e9)
         temperature = self.temperature_c()
         frames = self.decoder.feed_with_offsets(data)
+        # Wake next when the partial frame can be complete: realigns reads to frames.
+        self.port.set_wake_threshold(self.decoder.bytes_needed())
         for frame, end in frames:
             frame_receive = receive_ns - (len(data) - end) * byte_ns
             range_m, status = interpret(self.model, frame.value, temperature)

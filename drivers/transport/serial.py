@@ -11,6 +11,8 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import select
+import termios
 import time
 from dataclasses import dataclass
 
@@ -67,6 +69,7 @@ class SerialPort:
         self.settings = settings
         self.read_timeout_s = read_timeout_s
         self._port: serial.SerialBase | None = None
+        self._wake_threshold = 1
 
     @property
     def is_open(self) -> bool:
@@ -95,6 +98,7 @@ class SerialPort:
                 raise DeviceNotFound(f"{self.url}: {_describe(exc)}") from exc
             raise TransportError(f"{self.url}: {_describe(exc)}") from exc
         self._port = port
+        self._wake_threshold = 1
 
     def close(self) -> None:
         port, self._port = self._port, None
@@ -102,17 +106,58 @@ class SerialPort:
             with contextlib.suppress(serial.SerialException, OSError):
                 port.close()
 
-    def read_some(self, max_bytes: int = 4096) -> tuple[bytes, int]:
-        """Block up to the read timeout for at least one byte; return what is there."""
+    def set_wake_threshold(self, n_bytes: int) -> bool:
+        """Wake readers only once ``n_bytes`` are buffered (termios VMIN with VTIME 0).
+
+        The kernel's tty layer then reports the port readable when a whole frame has
+        arrived instead of once per byte, so a 5-byte frame costs one wake-up, not five;
+        reads still return at the read timeout with whatever arrived. Returns False when
+        the port is not a local tty (URL transports), which then wake per byte.
+        """
         port = self._require()
+        fd = getattr(port, "fd", None)
+        if fd is None:
+            return False
+        if n_bytes == self._wake_threshold:
+            return True
         try:
-            first = port.read(1)
-            if not first:
-                return b"", time.monotonic_ns()
-            waiting = port.in_waiting
-            rest = port.read(min(waiting, max_bytes - 1)) if waiting else b""
+            attrs = termios.tcgetattr(fd)
+            attrs[6][termios.VMIN] = max(1, min(n_bytes, 255))
+            attrs[6][termios.VTIME] = 0
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, OSError):
+            return False
+        self._wake_threshold = n_bytes
+        return True
+
+    def read_some(self, max_bytes: int = 4096) -> tuple[bytes, int]:
+        """Block up to the read timeout for data; return what is there and when it was read.
+
+        At the timeout, bytes below the wake threshold are returned too. Local ttys are
+        read directly (one select, one non-blocking read) so the wake threshold holds;
+        URL transports go through pyserial.
+        """
+        port = self._require()
+        fd = getattr(port, "fd", None)
+        try:
+            if fd is None:
+                return self._read_some_pyserial(port, max_bytes)
+            ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
+            try:
+                data = os.read(fd, max_bytes)
+            except BlockingIOError:
+                data = b""
+            if ready and not data:
+                raise TransportError(f"{self.url}: readable but no data (device unplugged?)")
         except (serial.SerialException, OSError) as exc:
             raise TransportError(f"{self.url}: {_describe(exc)}") from exc
+        return data, time.monotonic_ns()
+
+    @staticmethod
+    def _read_some_pyserial(port: serial.SerialBase, max_bytes: int) -> tuple[bytes, int]:
+        first = port.read(1)
+        waiting = port.in_waiting
+        rest = port.read(min(waiting, max_bytes - len(first))) if waiting else b""
         return first + rest, time.monotonic_ns()
 
     def read_exactly(self, n: int, timeout_s: float) -> tuple[bytes, int]:

@@ -1,0 +1,84 @@
+"""Daemon CPU per device: the built-in robot's 8 sonars served by `percept sim` in another
+process, read by `percept run`, against the same daemon with no devices (the baseline cost
+of an idle Zenoh router and main loop). CPU time from /proc over a fixed window.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import tempfile
+import time
+
+from acquisition.config import load_default
+from bench.common import cpu_seconds, free_port, percept, stop
+
+WINDOW_S = 20.0
+WARMUP_S = 3.0
+
+
+def daemon_config(path: str, endpoint: str, ports: dict[str, dict]) -> None:
+    lines = [f'[bus]\nprefix = "cpu"\nlisten = ["{endpoint}"]\n']
+    for device in load_default().devices if ports else ():
+        entry = ports[device.name]
+        lines.append(f'[[device]]\nname = "{device.name}"\nkind = "{device.kind}"\n'
+                     f'port = "{entry["port"]}"\n')
+        for key, value in device.params.items():
+            if key in ("model", "address"):
+                lines.append(f"{key} = {json.dumps(value)}\n")
+    with open(path, "w") as handle:
+        handle.write("".join(lines))
+
+
+def measure(config: str) -> tuple[float, dict]:
+    daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(WARMUP_S)
+        start_cpu, start = cpu_seconds(daemon.pid), time.monotonic()
+        time.sleep(WINDOW_S)
+        used = (cpu_seconds(daemon.pid) - start_cpu) / (time.monotonic() - start)
+        status = percept("status", "--config", config, "--json", stdout=subprocess.PIPE)
+        out, _ = status.communicate(timeout=20)
+        snapshot = json.loads(out) if status.returncode == 0 else {"devices": []}
+    finally:
+        stop(daemon)
+    return used, snapshot
+
+
+def run() -> dict:
+    tmp = tempfile.mkdtemp(prefix="percept-cpu-")
+    sim = percept("sim", stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
+    try:
+        assert sim.stdout is not None
+        ports = {}
+        for _ in range(len(load_default().devices)):
+            entry = json.loads(sim.stdout.readline())
+            ports[entry["name"]] = entry
+        busy_config, idle_config = f"{tmp}/eight.toml", f"{tmp}/none.toml"
+        daemon_config(busy_config, f"tcp/127.0.0.1:{free_port()}", ports)
+        daemon_config(idle_config, f"tcp/127.0.0.1:{free_port()}", {})
+        idle, _ = measure(idle_config)
+        busy, snapshot = measure(busy_config)
+    finally:
+        stop(sim)
+    return {"idle": idle, "busy": busy, "devices": snapshot["devices"]}
+
+
+def main() -> None:
+    r = run()
+    n = len(r["devices"])
+    rate = sum(d["rate_hz"] for d in r["devices"])
+    print(f"daemon CPU over {WINDOW_S:.0f} s, % of one core")
+    print(f"{'daemon with no devices (baseline)':<40} {100 * r['idle']:>6.2f} %")
+    print(f"{f'daemon with {n} sonars ({rate:.0f} readings/s)':<40} {100 * r['busy']:>6.2f} %"
+          f"   (target < 5 %)")
+    if n:
+        print(f"{'per device, above the baseline':<40} {100 * (r['busy'] - r['idle']) / n:>6.2f} %")
+        print(f"{'per reading':<40} {1e6 * (r['busy'] - r['idle']) / rate:>6.0f} us")
+    bad = [d["name"] for d in r["devices"] if d["state"] != "STREAMING"]
+    if bad or n == 0:
+        print(f"WARNING: not streaming: {bad or 'no devices'}")
+
+
+if __name__ == "__main__":
+    main()
