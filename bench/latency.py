@@ -109,7 +109,8 @@ def daemon_latency(endpoint: str) -> tuple[list[float], int]:
     config = f"{tmp}/percept.toml"
     with open(config, "w") as handle:
         handle.write(f'[bus]\nprefix = "bench"\nlisten = ["{endpoint}"]\n\n[[device]]\n'
-                     f'name = "sonar"\nkind = "maxbotix"\nmodel = "HRLV"\nport = "{line.link_path}"\n')
+                     f'name = "sonar"\nkind = "maxbotix"\nmodel = "HRLV"\n'
+                     f'port = "{line.link_path}"\n')
     daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
     received: list[tuple[int, int]] = []
 
