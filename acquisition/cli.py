@@ -229,7 +229,15 @@ def cmd_echo(args: argparse.Namespace) -> int:
     samples: queue.Queue[Any] = queue.Queue(maxsize=10000)
     received = 0
     with open_session(config.bus, as_tool=True, wait_s=args.timeout, stop=stop) as session:
-        subscriber = session.declare_subscriber(args.keyexpr, samples.put)
+        dropped = [0]
+
+        def enqueue(sample: Any) -> None:  # on Zenoh's thread: never block it
+            try:
+                samples.put_nowait(sample)
+            except queue.Full:
+                dropped[0] += 1
+
+        subscriber = session.declare_subscriber(args.keyexpr, enqueue)
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         try:
             while not stop.is_set() and (args.count is None or received < args.count):
@@ -254,6 +262,8 @@ def cmd_echo(args: argparse.Namespace) -> int:
                     print(f"{info['key']} #{info.get('seq', '?')}{stamp} {body}", flush=True)
         finally:
             subscriber.undeclare()
+    if dropped[0]:
+        print(f"percept echo: {dropped[0]} samples dropped (output too slow)", file=sys.stderr)
     if args.count is not None and received < args.count:
         print(f"percept echo: received {received} of {args.count} samples", file=sys.stderr)
         return 1
@@ -359,7 +369,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"percept: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        return 0
+        return 130
 
 
 if __name__ == "__main__":

@@ -29,6 +29,17 @@ def _key_safe(value: Any) -> str | None:
     return "must be 1-64 characters of letters, digits, '_' or '-' (it becomes a Zenoh key chunk)"
 
 
+ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial)/\S+$")
+
+
+def _endpoints(value: Any) -> str | None:
+    for item in value:
+        if not isinstance(item, str) or not ENDPOINT_RE.match(item):
+            return (f"{item!r} is not a Zenoh endpoint (protocol/address, "
+                    "e.g. tcp/127.0.0.1:7448)")
+    return None
+
+
 def _prefix_safe(value: Any) -> str | None:
     chunks = value.split("/")
     if all(NAME_RE.match(c) for c in chunks):
@@ -43,9 +54,9 @@ BUS_KEYS = (
         "peer or client",
         schema.one_of("peer", "client", "router")),
     Key("listen", (list,), [DEFAULT_LISTEN],
-        "Zenoh endpoints to listen on; loopback only by default", schema.list_of(str)),
+        "Zenoh endpoints to listen on; loopback only by default", _endpoints),
     Key("connect", (list,), [], "Zenoh endpoints to connect to (a router, other peers)",
-        schema.list_of(str)),
+        _endpoints),
     Key("multicast_scouting", (bool,), False,
         "announce and discover over UDP multicast (off: nothing leaves the robot)"),
     Key("zenoh_config", (str,), "",
@@ -157,6 +168,14 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
         zenoh_config = os.path.join(os.path.dirname(os.path.abspath(path)), zenoh_config)
     if zenoh_config and not os.path.isfile(zenoh_config):
         raise ConfigError(path, f"no such file: {zenoh_config}", key="bus.zenoh_config")
+    if zenoh_config:
+        import zenoh
+
+        try:
+            zenoh.Config.from_file(zenoh_config)
+        except (zenoh.ZError, ValueError) as exc:
+            raise ConfigError(path, f"{zenoh_config}: not a valid Zenoh config: {exc}",
+                              key="bus.zenoh_config") from exc
     bus = BusConfig(bus_values["prefix"], bus_values["mode"], tuple(bus_values["listen"]),
                     tuple(bus_values["connect"]), bus_values["multicast_scouting"],
                     zenoh_config)
@@ -175,10 +194,14 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
         if not isinstance(table, dict):
             raise ConfigError(path, "each [[device]] must be a table", device=f"#{index + 1}")
         kind = table.get("kind")
-        if isinstance(kind, str) and kind not in kind_names():
+        if kind is None:
+            raise ConfigError(path, "missing required key", device=label, key="kind")
+        if not isinstance(kind, str):
+            raise ConfigError(path, f"must be a string, got {kind!r}", device=label, key="kind")
+        if kind not in kind_names():
             raise ConfigError(path, f"unknown kind {kind!r} (known: {', '.join(kind_names())})",
                               device=label, key="kind")
-        keys = COMMON_DEVICE_KEYS + (kind_keys(kind) if isinstance(kind, str) else ())
+        keys = COMMON_DEVICE_KEYS + kind_keys(kind)
         try:
             values = schema.apply(keys, table)
         except SchemaError as exc:

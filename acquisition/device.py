@@ -26,10 +26,12 @@ class RateMeter:
     def __init__(self, window_s: float = 2.0) -> None:
         self.window_ns = int(window_s * 1e9)
         self._times: collections.deque[int] = collections.deque()
+        self._lock = threading.Lock()  # written by a supervisor, read by status threads
 
     def add(self, mono_ns: int) -> None:
-        self._times.append(mono_ns)
-        self._trim(mono_ns)
+        with self._lock:
+            self._times.append(mono_ns)
+            self._trim(mono_ns)
 
     def _trim(self, now_ns: int) -> None:
         while self._times and now_ns - self._times[0] > self.window_ns:
@@ -37,11 +39,12 @@ class RateMeter:
 
     def rate(self, now_ns: int | None = None) -> float:
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
-        self._trim(now_ns)
-        if len(self._times) < 2:
-            return 0.0
-        span = self._times[-1] - self._times[0]
-        return (len(self._times) - 1) * 1e9 / span if span > 0 else 0.0
+        with self._lock:
+            self._trim(now_ns)
+            if len(self._times) < 2:
+                return 0.0
+            span = self._times[-1] - self._times[0]
+            return (len(self._times) - 1) * 1e9 / span if span > 0 else 0.0
 
 
 class DeviceRuntime:
@@ -70,7 +73,9 @@ class DeviceRuntime:
         self.rate = RateMeter()
         self.published = 0
         self.missed = 0
-        self.reconnects = 0
+        self.reconnects = 0          # times the device streamed again after a loss
+        self.ever_streamed = False
+        self.streamed_since_open = False
         self.last_error = ""
         self.last_measurement_ns: int | None = None
         self.last_value: Any = None
@@ -123,6 +128,7 @@ class DeviceRuntime:
         publish_failures = sum(p.failures for p in self.publishers.values())
         return {
             "name": self.name, "kind": self.config.kind, "port": self.port,
+            # connected = the port is open (CONFIGURING means open, first measurement pending)
             "state": self.state, "connected": self.state in (STREAMING, STALE, CONFIGURING),
             "rate_hz": round(self.rate.rate(), 3), "expected_rate_hz": round(1 / self.period_s, 3),
             "frames_good": stats.frames, "frames_bad": stats.bad_frames,

@@ -88,32 +88,36 @@ class LinkSupervisor(threading.Thread):
         self._set_all(OPENING)
         self.attempts += 1
         try:
-            self._set_all(CONFIGURING)
-            session.open()
-        except DriverError as exc:
+            session.open()   # opens the port and configures the devices
+        except (DriverError, OSError) as exc:
             session.close()
             self._fail(f"open: {exc}")
             return
-        except OSError as exc:
+        except Exception as exc:  # noqa: BLE001 - a driver bug must not kill the thread
+            log.exception("%s: unexpected error while opening", self.link_name)
             session.close()
-            self._fail(f"open: {exc}")
+            self._fail(f"open: internal error: {exc!r}")
             return
+        self._set_all(CONFIGURING)   # port open, waiting for the first measurement
         opened = time.monotonic_ns()
         for device in self.devices.values():
             device.last_measurement_ns = None
+            device.streamed_since_open = False
         try:
             self._stream(session, opened)
         except (DriverError, OSError) as exc:
             session.close()
             self._fail(str(exc))
             return
+        except Exception as exc:  # noqa: BLE001 - log, drop presence, back off, retry
+            log.exception("%s: unexpected error while streaming", self.link_name)
+            session.close()
+            self._fail(f"internal error: {exc!r}")
+            return
         session.close()
 
     def _fail(self, error: str) -> None:
         log.warning("%s: %s; retrying in %.1f s", self.link_name, error, self._backoff)
-        for device in self.devices.values():
-            if device.state in (STREAMING, STALE):
-                device.reconnects += 1
         self._set_all(BACKOFF, error)
         if self._wait(self._backoff):
             return
@@ -127,6 +131,11 @@ class LinkSupervisor(threading.Thread):
                 if device is None:
                     continue
                 receive_ns = getattr(measurement.value, "receive_mono_ns", time.monotonic_ns())
+                if not device.streamed_since_open:
+                    device.streamed_since_open = True
+                    if device.ever_streamed:
+                        device.reconnects += 1   # back after a loss: a real reconnect
+                    device.ever_streamed = True
                 if device.state != STREAMING:
                     device.set_state(STREAMING)
                 device.record(measurement.value, receive_ns)

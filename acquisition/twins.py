@@ -9,6 +9,7 @@ import tempfile
 from typing import Any
 
 from acquisition.config import Config, DeviceConfig, SimConfig
+from acquisition.errors import ConfigError
 from acquisition.registry import TwinContext, TwinHandle, get_kind, links
 from sims.serial_twin import SimClock
 from sims.world import DEFAULT_LOOP, ScriptedPath, World, default_world
@@ -49,7 +50,12 @@ class TwinSet:
                 continue
             kind = get_kind(kind_name)
             ctx = TwinContext(self.world, self.clock, self._link_dir(), self.config.sim.seed)
-            handle = kind.build_twin(twins, twins[0].params.get("port", ""), ctx)
+            try:
+                handle = kind.build_twin(twins, twins[0].params.get("port", ""), ctx)
+            except FileExistsError as exc:
+                self.close()
+                raise ConfigError(self.config.path, str(exc), device=twins[0].name,
+                                  key="port") from exc
             handle.twin.start()
             self.handles.append(handle)
             for name in handle.devices:

@@ -63,7 +63,7 @@ class FaultPlan:
     def apply(self, frame: bytes, terminator: bytes = b"\r") -> bytes:
         """The bytes actually sent for ``frame`` after this frame's faults."""
         out = frame
-        if self.take("drop_cr") and out.endswith(terminator):
+        if self.take("drop_cr") and terminator and out.endswith(terminator):
             out = out[: -len(terminator)]
         if self.take("truncate") and len(out) > 1:
             out = out[: self.rng.randrange(1, len(out))]

@@ -31,13 +31,13 @@ from sims.world import World
 def reported_value(model: MaxbotixModel, distance_m: float, air_temperature_c: float) -> int:
     """The number a ``model`` sensor sends for a reflector at ``distance_m`` (inf = none)."""
     if math.isinf(distance_m):
-        return model.no_target_value
+        return model.max_value
     assumed = model.assumed_speed
     if assumed is not None:
         distance_m = distance_m * assumed / speed_of_sound(air_temperature_c)
     value = round(distance_m / model.unit_m)
     if value >= model.no_target_value:
-        return model.no_target_value
+        return model.max_value
     return max(model.min_value, value)
 
 
@@ -85,6 +85,8 @@ class MaxbotixTwin(SerialTwin):
         if self.wait_until(burst + self.model.transmit_offset_s(self.byte_time_s)):
             return
         self.send(self.faults.apply(encode(self.model, value)))
+        # An absolute schedule keeps the period exact even though the LV's frame ends 0.5 ms
+        # after the next burst is due; only a real stall (a whole period) skips cycles.
         self._next_burst = burst + self.model.period_s
-        if self._next_burst < time.monotonic():  # fell behind (suspended): skip cycles
+        if time.monotonic() - self._next_burst > self.model.period_s:
             self._next_burst = time.monotonic()

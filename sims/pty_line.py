@@ -32,12 +32,20 @@ class PtyLine:
     """Device end of a serial line on a pseudo-terminal, with plug and unplug."""
 
     def __init__(self, link_path: str) -> None:
+        if os.path.lexists(link_path) and not self._is_pty_link(link_path):
+            raise FileExistsError(f"{link_path} exists and is not a twin's pty link: "
+                                  "refusing to replace it")
         self.link_path = link_path
         self.dropped_bytes = 0
         self._lock = threading.Lock()
         self._master: int | None = None
         self._slave: int | None = None
         self.plug()
+
+    @staticmethod
+    def _is_pty_link(path: str) -> bool:
+        """A symlink into /dev/pts (left by a twin that did not shut down)."""
+        return os.path.islink(path) and os.readlink(path).startswith("/dev/pts/")
 
     @property
     def plugged(self) -> bool:

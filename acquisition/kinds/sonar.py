@@ -50,7 +50,7 @@ SRF02_KEYS = (
     Key("unit", (str,), "us", "result unit: us (time of flight, best), cm or in",
         schema.one_of("us", "cm", "in")),
     Key("auto", (bool,), False, "use the auto-transmit commands (in/cm only)"),
-    Key("ranging_time_s", (float,), srf02.RANGING_TIME_S, "wait between range and get-range",
+    Key("ranging_time_s", (float,), srf02.READ_AFTER_S, "wait between range and get-range",
         schema.in_range(0.065, 1.0)),
     Key("field_of_view_deg", (float,), 55.0, "full beam angle [deg] published in Range",
         schema.in_range(0.0, 180.0)),
@@ -139,8 +139,9 @@ class MaxbotixKind(_SerialRanger):
     def to_publications(self, device: DeviceConfig, value: Any,
                         to_wall_ns: Callable[[int], int]) -> list[Publication]:
         model = MODELS[device.params["model"]]
-        return _range_publication(device, value, self._fov(device), model.min_range_m,
-                                  model.max_range_m, model.unit_m, to_wall_ns)
+        low, high = maxbotix_session.range_limits(model, value.temperature_c)
+        return _range_publication(device, value, self._fov(device), low, high, model.unit_m,
+                                  to_wall_ns)
 
     def build_twin(self, devices: Sequence[DeviceConfig], port: str,
                    ctx: TwinContext) -> TwinHandle:

@@ -16,7 +16,9 @@ Decisions where the reference leaves questions open (sonar.md, open questions 2 
 * LV "no target" is 255 (the pulse-width output's no-target value); 254 is a valid 6.45 m.
 * A reading at the model's minimum (LV 6 in, XL 20 cm, HR blanking value) is TOO_NEAR: the
   sensor clamps anything closer to that value, so it cannot tell "at" from "closer".
-* HRXL is the 10 m model (no target 9999, blanking 500); HRLV the 5 m model (no target 5000).
+* HRXL is the 10 m model (no target 9999, blanking 500); HRLV the 5 m model, whose maximum
+  is 5000 mm (HRUSB datasheet) while 5 m units are seen sending 4999 with no target
+  (EnviroDIY): both 4999 and 5000 read as no return; the twin sends 5000.
 * HR models compensate the speed of sound internally; LV and XL compute distance at a fixed
   speed implied by their vendor factor (147 us/in, 58 us/cm) and are corrected by the driver.
 """
@@ -30,6 +32,7 @@ from drivers.sonar.sound import assumed_speed
 START = 0x52  # 'R'
 CR = 0x0D
 SPACE = 0x20
+STRAY = 0xFF
 DIGITS = range(0x30, 0x3A)
 INCH = 0.0254
 
@@ -43,7 +46,8 @@ class MaxbotixModel:
     unit: str                   # 'in', 'cm' or 'mm'
     unit_m: float               # metres per count
     min_value: int              # clamp value: readings at or below are TOO_NEAR
-    no_target_value: int        # value sent when there is no echo
+    no_target_value: int        # values from here to max_value mean no echo
+    max_value: int              # the largest value the sensor sends
     period_s: float             # time between readings
     compensated: bool           # speed of sound compensated inside the sensor
     us_per_unit: float | None   # vendor round-trip factor when uncompensated
@@ -89,11 +93,11 @@ HR_BANNER = ("HRXL-MaxSonar-WRL", "PN:MB7386", "Copyright 2011-2013", "MaxBotix 
              "RoHS 1.8b090 0713", "TempI")
 
 MODELS: dict[str, MaxbotixModel] = {
-    "LV": MaxbotixModel("LV", 3, "in", INCH, 6, 255, 0.049, False, 147.0, 40.0, 0.350),
-    "XL": MaxbotixModel("XL", 3, "cm", 0.01, 20, 765, 0.100, False, 58.0, 30.0, 0.350),
-    "HRLV": MaxbotixModel("HRLV", 4, "mm", 0.001, 300, 5000, 0.100, True, None, 30.0, 0.300,
+    "LV": MaxbotixModel("LV", 3, "in", INCH, 6, 255, 255, 0.049, False, 147.0, 40.0, 0.350),
+    "XL": MaxbotixModel("XL", 3, "cm", 0.01, 20, 765, 765, 0.100, False, 58.0, 30.0, 0.350),
+    "HRLV": MaxbotixModel("HRLV", 4, "mm", 0.001, 300, 4999, 5000, 0.100, True, None, 30.0, 0.300,
                           HR_BANNER),
-    "HRXL": MaxbotixModel("HRXL", 4, "mm", 0.001, 500, 9999, 0.150, True, None, 20.0, 0.300,
+    "HRXL": MaxbotixModel("HRXL", 4, "mm", 0.001, 500, 9999, 9999, 0.150, True, None, 20.0, 0.300,
                           HR_BANNER),
 }
 
@@ -186,6 +190,9 @@ class MaxbotixDecoder:
             return MaxbotixFrame(value)
         if byte == SPACE and len(self._digits) == self.model.digits and not self._space_seen:
             self._space_seen = True
+            return None
+        if byte == STRAY:
+            self.stats.junk_bytes += 1   # the sensor injects these anywhere: drop, carry on
             return None
         # Anything else breaks the frame: too many digits, lost CR, noise inside.
         self._abandon()

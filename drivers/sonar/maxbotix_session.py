@@ -30,11 +30,11 @@ SETTINGS = SerialSettings(9600, 8, "N", 1)
 
 def interpret(model: MaxbotixModel, value: int, temperature_c: float) -> tuple[float, RangeStatus]:
     """(REP 117 range [m], status) for a reported ``value``, corrected for temperature."""
-    if value < model.min_value or value > model.no_target_value:
+    if value < model.min_value or value > model.max_value:
         status = RangeStatus.INVALID
     elif value == model.min_value:
         status = RangeStatus.TOO_NEAR
-    elif value == model.no_target_value:
+    elif value >= model.no_target_value:
         status = RangeStatus.NO_RETURN
     else:
         status = RangeStatus.GOOD
@@ -43,6 +43,16 @@ def interpret(model: MaxbotixModel, value: int, temperature_c: float) -> tuple[f
     if assumed is not None:
         distance = compensate(distance, assumed, temperature_c)
     return status.encode(distance), status
+
+
+def range_limits(model: MaxbotixModel, temperature_c: float) -> tuple[float, float]:
+    """(min_range, max_range) [m] of the model after the same temperature correction as the
+    readings, so a corrected reading never lies outside the limits it is published with."""
+    assumed = model.assumed_speed
+    if assumed is None:
+        return model.min_range_m, model.max_range_m
+    return (compensate(model.min_range_m, assumed, temperature_c),
+            compensate(model.max_range_m, assumed, temperature_c))
 
 
 class MaxbotixSession:

@@ -45,7 +45,8 @@ GET_VERSION = 0x5D
 GET_RANGE = 0x5E
 CHANGE_ADDRESS = (0xA0, 0xAA, 0xA5)
 
-RANGING_TIME_S = 0.066   # datasheet: wait 65-70 ms before reading the result
+RANGING_TIME_S = 0.065        # the sensor is busy this long after a ranging command
+READ_AFTER_S = 0.070          # the host waits this long before get-range (datasheet 65-70 ms)
 MIN_RANGE_M = 0.16       # the sensor reports about 16 cm for anything closer
 MAX_RANGE_M = 6.0
 
@@ -69,6 +70,7 @@ class Unit:
     auto_command: int  # ranging command that transmits the result itself
     unit_m: float      # metres per count (0 for 'us': a time, converted with c(T))
     assumed_c: float | None
+    max_counts: int    # the largest count an echo inside the 65 ms ranging window gives
 
     def counts_for_range(self, distance_m: float, actual_c: float) -> int:
         """Counts the sensor reports for a reflector at ``distance_m`` (device side)."""
@@ -79,10 +81,13 @@ class Unit:
         return round(round_trip_us / per)
 
 
+WINDOW_US = int(RANGING_TIME_S * 1e6)
 UNITS: dict[str, Unit] = {
-    "in": Unit("in", RANGE_IN, RANGE_IN_TX, INCH, assumed_speed(US_PER_IN, INCH)),
-    "cm": Unit("cm", RANGE_CM, RANGE_CM_TX, 0.01, assumed_speed(US_PER_CM, 0.01)),
-    "us": Unit("us", RANGE_US, RANGE_US_TX, 0.0, None),
+    "in": Unit("in", RANGE_IN, RANGE_IN_TX, INCH, assumed_speed(US_PER_IN, INCH),
+               int(WINDOW_US / US_PER_IN)),
+    "cm": Unit("cm", RANGE_CM, RANGE_CM_TX, 0.01, assumed_speed(US_PER_CM, 0.01),
+               int(WINDOW_US / US_PER_CM)),
+    "us": Unit("us", RANGE_US, RANGE_US_TX, 0.0, None, WINDOW_US),
 }
 UNIT_BY_COMMAND = {u.command: u for u in UNITS.values()} | {
     u.auto_command: u for u in UNITS.values()}

@@ -4,7 +4,8 @@ The host fires one sensor at a time (sequential firing also avoids cross-talk), 
 ranging time, then asks for the result:
 
     -> [addr, 0x50|0x51|0x52]      range in in / cm / us
-       (wait ranging_time_s, 66 ms by default)
+       (wait ranging_time_s, 70 ms by default: the datasheet's upper bound, so a
+        sensor that started its 65 ms cycle a little late is done)
     -> [addr, 0x5E]                get range
     <- [high, low]
 
@@ -70,9 +71,10 @@ class Srf02LineSession:
     reply_timeout_s = 0.05
     version_timeout_s = 0.05
     dead_line_cycles = 20  # raise (reconnect) when no sensor answered for this many cycles
+    guard_bytes = 2.5      # silence expected after a reply, in byte times
 
     def __init__(self, port: SerialPort, sensors: Sequence[Srf02Sensor],
-                 temperature_c: Callable[[], float], ranging_time_s: float = srf02.RANGING_TIME_S,
+                 temperature_c: Callable[[], float], ranging_time_s: float = srf02.READ_AFTER_S,
                  stop: threading.Event | None = None) -> None:
         if not sensors:
             raise ValueError("an SRF02 line needs at least one sensor")
@@ -138,8 +140,16 @@ class Srf02LineSession:
                                     f"{self.dead_line_cycles} cycles")
             return []
         self._silent_polls = 0
-        stats.frames += 1
+        # A reply is two bytes and then silence: bytes right behind it mean line noise got
+        # mixed in (the line has no framing), and a count no echo could produce within the
+        # ranging window cannot be a reading. Either way: counted, skipped.
+        extra, _ = self.port.read_exactly(8, self.guard_bytes * self.port.settings.byte_time_s)
         counts = srf02.decode_range(reply)
+        if extra or counts > unit.max_counts:
+            stats.bad_frames += 1
+            stats.junk_bytes += len(extra)
+            return []
+        stats.frames += 1
         temperature = self.temperature_c()
         range_m, status = interpret(unit, counts, temperature)
         return [Measurement(sensor.channel, RangeReading(

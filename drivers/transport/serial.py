@@ -181,6 +181,7 @@ class SerialPort:
         finally:
             if self._port is not None:
                 self._port.timeout = self.read_timeout_s
+                self._wake_threshold = 1   # pyserial reapplies termios: VMIN is 1 again
         return data, stamp
 
     def discard_input(self) -> int:

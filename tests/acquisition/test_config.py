@@ -140,3 +140,33 @@ def test_every_key_is_documented_in_the_readme():
         keys += get_kind(kind).keys
     missing = sorted({k.name for k in keys if f"`{k.name}`" not in readme})
     assert not missing, f"README.md does not document: {missing}"
+
+
+def test_a_device_without_kind_names_kind(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        load(write(tmp_path, '[[device]]\nname = "x"\nmodel = "LV"\n'))
+    assert caught.value.key == "kind" and caught.value.device == "x"
+
+
+def test_bad_endpoints_and_zenoh_files_are_config_errors(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        load(write(tmp_path, GOOD.replace("tcp/127.0.0.1:17448", "127.0.0.1:17448")))
+    assert caught.value.key == "bus.listen"
+    (tmp_path / "z.json5").write_text("{ this is : not json5 ")
+    with pytest.raises(ConfigError) as caught:
+        load(write(tmp_path, GOOD.replace('prefix = "bot1"',
+                                          'prefix = "bot1"\nzenoh_config = "z.json5"')))
+    assert caught.value.key == "bus.zenoh_config" and "not a valid" in str(caught.value)
+
+
+def test_a_twin_port_that_is_a_real_file_is_refused(tmp_path):
+    from acquisition.twins import TwinSet
+
+    precious = tmp_path / "ttyUSB0"
+    precious.write_text("x")
+    config = load(write(tmp_path, f'[[device]]\nname = "a"\nkind = "maxbotix"\nmodel = "LV"\n'
+                                  f'twin = true\nport = "{precious}"\n'))
+    with pytest.raises(ConfigError) as caught:
+        TwinSet(config).start()
+    assert caught.value.key == "port" and caught.value.device == "a"
+    assert precious.read_text() == "x"

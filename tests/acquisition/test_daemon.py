@@ -124,3 +124,36 @@ def test_temperature_stream_overrides_the_configured_value(tmp_path, daemon_fact
         wait_for(publish_and_check, 10, "a temperature sample")
         publisher.close()
     assert math.isclose(feed(), 35.0)
+
+
+def test_a_silent_sensor_is_not_counted_as_reconnecting(tmp_path, daemon_factory):
+    path = tmp_path / "mute"
+    line = PtyLine(str(path))   # the port exists, nothing ever talks on it
+    try:
+        daemon = daemon_factory(config_for(tmp_path, path, stale_timeout_s=0.2,
+                                           reopen_after_s=0.1))
+        wait_for(lambda: daemon.supervisors[0].attempts >= 3, 10, "reopen attempts")
+        snap = daemon.devices["front"].snapshot()
+        assert snap["reconnects"] == 0 and snap["frames_good"] == 0
+        assert "silent" in snap["last_error"] or "no data" in snap["last_error"]
+    finally:
+        line.close()
+
+
+def test_ports_are_closed_at_shutdown(tmp_path):
+    import serial
+
+    path = tmp_path / "port"
+    twin = MaxbotixTwin("front", PtyLine(str(path)), MODELS["LV"], WALL,
+                        Beam(Pose2D(), 0.5, 6.0), faults=FaultPlan(garbage_on_plug=False))
+    twin.start()
+    daemon = Daemon(config_for(tmp_path, path))
+    daemon.start()
+    try:
+        wait_for(lambda: daemon.devices["front"].state == "STREAMING", 10, "STREAMING")
+        with pytest.raises(serial.SerialException):   # the daemon holds it exclusively
+            serial.Serial(str(path), exclusive=True).close()
+    finally:
+        daemon.shutdown()
+    serial.Serial(str(path), exclusive=True).close()   # free again
+    twin.close()

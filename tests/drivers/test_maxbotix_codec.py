@@ -166,3 +166,25 @@ def test_compensated_models_are_left_alone():
 def test_latency_model_of_lv():
     # sent in the last 4.7 ms of the 49 ms cycle, 5.2 ms on the wire
     assert LV.latency_s(10 / 9600) == pytest.approx(0.049 - 0.0047 + 5 * 10 / 9600)
+
+
+def test_stray_ff_inside_a_frame_is_dropped_not_the_frame():
+    decoder = MaxbotixDecoder(LV)
+    assert [f.value for f in decoder.feed(b"R0\xff15\r")] == [15]
+    assert decoder.stats.junk_bytes == 1 and decoder.stats.bad_frames == 0
+
+
+def test_hrlv_4999_and_5000_are_no_return():
+    assert interpret(HRLV, 4999, 20.0)[1] is RangeStatus.NO_RETURN
+    assert interpret(HRLV, 5000, 20.0)[1] is RangeStatus.NO_RETURN
+    assert interpret(HRLV, 4998, 20.0)[1] is RangeStatus.GOOD
+    assert interpret(HRLV, 5001, 20.0)[1] is RangeStatus.INVALID
+
+
+def test_published_limits_follow_the_temperature_correction():
+    from drivers.sonar.maxbotix_session import range_limits
+
+    low, high = range_limits(LV, 40.0)
+    value, status = interpret(LV, 254, 40.0)
+    assert status is RangeStatus.GOOD and low < value <= high
+    assert range_limits(HRLV, 40.0) == (HRLV.min_range_m, HRLV.max_range_m)

@@ -234,3 +234,46 @@ def test_srf02_auto_transmit(srf02_line):
                    for m in readings)
     finally:
         session.close()
+
+
+@pytest.mark.parametrize("fault", ["stray", "truncate", "garbage"])
+def test_srf02_line_faults_are_counted_and_polling_goes_on(srf02_line, fault):
+    session = Srf02LineSession(SerialPort(srf02_line.line.link_path, SRF02_SETTINGS),
+                               [Srf02Sensor(1, "a")], lambda: 20.0)
+    session.open()
+    try:
+        collect(session, 2)
+        srf02_line.faults.inject(fault, 2)
+        readings = collect(session, 4)
+        stats = session.stats("a")
+        assert srf02_line.faults.injected[fault] == 2
+        assert stats.timeouts + stats.bad_frames >= 2
+        # corrupted replies are skipped, never published as wrong ranges
+        assert all(m.value.range_m == pytest.approx(2.0, abs=0.003) for m in readings)
+    finally:
+        session.close()
+
+
+def test_drop_cr_on_a_binary_reply_keeps_the_reply():
+    plan = FaultPlan()
+    plan.inject("drop_cr")
+    assert plan.apply(b"\x01\x2c", b"") == b"\x01\x2c"
+
+
+def test_a_twin_refuses_to_replace_a_real_file(tmp_path):
+    precious = tmp_path / "ttyUSB0"
+    precious.write_text("not a pty")
+    with pytest.raises(FileExistsError):
+        PtyLine(str(precious))
+    assert precious.read_text() == "not a pty"
+
+
+def test_the_lv_twin_keeps_its_49_ms_period(maxbotix_pair):
+    twin, session = maxbotix_pair("LV")
+    session.open()
+    collect(session, 2)
+    bursts = [b for b, _ in twin.bursts]
+    collect(session, 20)
+    later = [b for b, _ in twin.bursts if b > bursts[-1]]
+    span = (later[-1] - bursts[-1]) / 1e9
+    assert span / len(later) == pytest.approx(0.049, abs=0.0005)
