@@ -200,6 +200,8 @@ class World:
     ``segments`` is an (N, 4) float64 array of ``[x1, y1, x2, y2]`` [m] in the world frame
     (read-only). ``air_temperature_c`` [degrees C] is the air temperature the acoustic twins use
     for the speed of sound. Without a ``path`` the robot stands at the world origin with yaw 0.
+    ``reflective`` marks segments that are retro-reflectors (a boolean per segment): a laser
+    scanner is dazzled by them.
     """
 
     def __init__(
@@ -207,6 +209,7 @@ class World:
         segments: ArrayLike,
         path: ScriptedPath | None = None,
         air_temperature_c: float = 20.0,
+        reflective: ArrayLike | None = None,
     ) -> None:
         seg = np.array(segments, dtype=np.float64)
         if seg.size == 0:
@@ -224,6 +227,12 @@ class World:
         self._p = seg[:, 0:2]
         self._e = seg[:, 2:4] - seg[:, 0:2]
         self._e_len2 = np.einsum("ij,ij->i", self._e, self._e)
+        flags = (np.zeros(len(seg), dtype=bool) if reflective is None
+                 else np.array(reflective, dtype=bool).reshape(-1))
+        if flags.shape != (len(seg),):
+            raise ValueError(f"reflective needs one flag per segment ({len(seg)})")
+        flags.setflags(write=False)
+        self.reflective: np.ndarray = flags
 
     @classmethod
     def from_polygons(
@@ -269,8 +278,14 @@ class World:
         return float(np.sqrt(np.einsum("ij,ij->i", d, d)).min())
 
     def raycast(self, origin: Pose2D, angles: ArrayLike, max_range: float) -> np.ndarray:
+        """Ranges [m] along rays; see :meth:`raycast_hits` (this drops the segment ids)."""
+        return self.raycast_hits(origin, angles, max_range)[0]
+
+    def raycast_hits(self, origin: Pose2D, angles: ArrayLike,
+                     max_range: float) -> tuple[np.ndarray, np.ndarray]:
         """Ranges [m] along rays from ``origin`` to the first segment hit.
 
+        Returns (ranges, index of the segment each ray hit, -1 where none).
         ``angles`` [rad] are relative to ``origin.yaw``; the result is float64 with the shape of
         ``angles``, +inf where nothing is hit within ``max_range`` [m] (a hit at exactly
         ``max_range`` counts). A ray starting on a segment reads 0. A ray running along a
@@ -283,7 +298,7 @@ class World:
         a = origin.yaw + rel.reshape(-1)
         out = np.full(a.shape, np.inf)
         if len(self.segments) == 0 or a.size == 0:
-            return out.reshape(shape)
+            return out.reshape(shape), np.full(shape, -1)
 
         dx = np.cos(a)[:, None]
         dy = np.sin(a)[:, None]
@@ -313,9 +328,12 @@ class World:
             tc = np.where(straddles, 0.0, np.where(ahead, np.minimum(t0, t1), np.inf))
             dist = np.where(collinear, tc, dist)
 
-        out = dist.min(axis=1)
-        out[out > max_range] = np.inf
-        return out.reshape(shape)
+        index = dist.argmin(axis=1)
+        out = dist[np.arange(len(index)), index]
+        missed = out > max_range
+        out[missed] = np.inf
+        index[missed | ~np.isfinite(out)] = -1
+        return out.reshape(shape), index.reshape(shape)
 
     def nearest_in_cone(
         self,
