@@ -99,6 +99,13 @@ FAULT_KEYS = (
     Key("garbage_rate", (float,), 0.0, "probability per frame of a burst of random bytes",
         schema.in_range(0, 1)),
     Key("garbage_on_plug", (bool,), True, "line noise when the port is (re)plugged"),
+    Key("bad_crc_rate", (float,), 0.0, "telegram devices: probability of a reply with a bad CRC",
+        schema.in_range(0, 1)),
+    Key("nak_rate", (float,), 0.0, "telegram devices: probability of a NAK to a good request",
+        schema.in_range(0, 1)),
+    Key("drop_reply_rate", (float,), 0.0,
+        "telegram devices: probability of an acknowledged request left unanswered",
+        schema.in_range(0, 1)),
 )
 
 

@@ -137,7 +137,16 @@ class DeviceRuntime:
             "publish_failures": publish_failures, "published": self.published,
             "reconnects": self.reconnects, "last_error": self.last_error,
             "age_s": None if age is None else round(age, 3),
+            **self._kind_fields(stats),
         }
+
+    def _kind_fields(self, stats: ChannelStats) -> dict[str, Any]:
+        """What the kind adds (e.g. a scanner's status byte), plus the session's extras."""
+        fields: dict[str, Any] = dict(stats.extra)
+        extra = getattr(self.kind, "status_fields", None)
+        if extra is not None and self.last_value is not None:
+            fields.update(extra(self.config, self.last_value))
+        return fields
 
     def diagnostic_message(self) -> tuple[Any, int]:
         snap = self.snapshot()

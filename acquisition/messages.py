@@ -16,6 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 RANGE = "sensor_msgs/msg/Range"
+LASER_SCAN = "sensor_msgs/msg/LaserScan"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 TEMPERATURE = "sensor_msgs/msg/Temperature"
 
@@ -23,6 +24,7 @@ _T = TYPESTORE.types
 Time = _T["builtin_interfaces/msg/Time"]
 Header = _T["std_msgs/msg/Header"]
 Range = _T[RANGE]
+LaserScan = _T[LASER_SCAN]
 DiagnosticArray = _T[DIAGNOSTIC_ARRAY]
 DiagnosticStatus = _T["diagnostic_msgs/msg/DiagnosticStatus"]
 KeyValue = _T["diagnostic_msgs/msg/KeyValue"]

@@ -26,6 +26,8 @@ if TYPE_CHECKING:
 KINDS: dict[str, str] = {
     "maxbotix": "acquisition.kinds.sonar:MAXBOTIX",
     "srf02": "acquisition.kinds.sonar:SRF02",
+    "sick_lms": "acquisition.kinds.sick:SICK_LMS",
+    "sick_pls": "acquisition.kinds.sick:SICK_PLS",
 }
 
 

@@ -19,7 +19,8 @@ def build_world(sim: SimConfig) -> World:
     """The default room with the robot's speed and air temperature from ``[sim]``."""
     room = default_world()
     path = ScriptedPath(DEFAULT_LOOP, speed_m_s=sim.speed_m_s, yaw_rate_rad_s=0.3)
-    return World(room.segments, path=path, air_temperature_c=sim.air_temperature_c)
+    return World(room.segments, path=path, air_temperature_c=sim.air_temperature_c,
+                 reflective=room.reflective)
 
 
 class TwinSet:

@@ -6,6 +6,8 @@ Rates are probabilities per frame; one-shot faults are queued with :meth:`FaultP
 * ``drop_cr``   the frame's CR is lost
 * ``truncate``  the frame is cut short (line dropped out mid-frame)
 * ``garbage``   a burst of random bytes (an inverted-TTL line, or noise after replug)
+* ``bad_crc``, ``nak``, ``drop_reply``  telegram devices: a reply with a corrupted CRC, a NAK
+  for a good request, a request acknowledged but never answered
 * ``silence``   the device stops talking for a while (``silence_s``)
 * ``unplug``/``replug``  the port disappears and comes back (handled by the twin's line)
 """
@@ -17,7 +19,7 @@ import threading
 from collections import Counter
 from dataclasses import dataclass, field
 
-ONE_SHOT = ("stray", "drop_cr", "truncate", "garbage")
+ONE_SHOT = ("stray", "drop_cr", "truncate", "garbage", "bad_crc", "nak", "drop_reply")
 
 
 @dataclass
@@ -28,6 +30,9 @@ class FaultPlan:
     drop_cr_rate: float = 0.0
     truncate_rate: float = 0.0
     garbage_rate: float = 0.0
+    bad_crc_rate: float = 0.0      # telegram twins: corrupt the CRC of a reply
+    nak_rate: float = 0.0          # telegram twins: answer a good request with NAK
+    drop_reply_rate: float = 0.0   # telegram twins: ACK a request, never reply
     garbage_on_plug: bool = True
     seed: int = 0
     injected: Counter[str] = field(default_factory=Counter)   # faults applied so far

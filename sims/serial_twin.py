@@ -35,8 +35,8 @@ class SerialTwin(threading.Thread):
         super().__init__(name=f"twin-{name}", daemon=True)
         self.device_name = name
         self.line = line
-        self.baudrate = baudrate
-        self.byte_time_s = bits_per_byte / baudrate
+        self.bits_per_byte = bits_per_byte
+        self.set_line(baudrate)
         self.faults = faults or FaultPlan()
         self.stop_event = threading.Event()
         self.frames_sent = 0
@@ -44,6 +44,18 @@ class SerialTwin(threading.Thread):
         self._silent_until = 0.0
         self._replug_at: float | None = None
         self.on_frame: Callable[[bytes, int], None] | None = None  # (bytes, final-byte mono ns)
+
+    def set_line(self, baudrate: int) -> None:
+        """Change the device's line speed (a baud-change command took effect)."""
+        self.baudrate = baudrate
+        self.byte_time_s = self.bits_per_byte / baudrate
+        # Pace writes in chunks of about a millisecond: one byte at 9600, 50 at 500 kBd.
+        self.chunk_bytes = max(1, int(0.001 / self.byte_time_s))
+
+    def client_baud_matches(self) -> bool:
+        """Whether the driver's end of the line runs at our speed (else: framing errors)."""
+        client = self.line.client_baud()
+        return client is None or client == self.baudrate
 
     # --- control, from any thread -------------------------------------------------
     def silence(self, seconds: float) -> None:
@@ -100,11 +112,13 @@ class SerialTwin(threading.Thread):
             self.garbled_bytes += len(data)
         start = time.monotonic()
         last_ns = None
-        for index in range(len(data)):
+        step = self.chunk_bytes
+        for index in range(0, len(data), step):
+            end = min(index + step, len(data))
             # Byte i is complete at start + (i + 1) * byte_time.
-            if self.wait_until(start + (index + 1) * self.byte_time_s):
+            if self.wait_until(start + end * self.byte_time_s):
                 return None
-            self.line.write(data[index:index + 1])
+            self.line.write(data[index:end])
             last_ns = time.monotonic_ns()
         self.frames_sent += 1
         if self.on_frame is not None and last_ns is not None:

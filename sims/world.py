@@ -465,4 +465,10 @@ def default_world() -> World:
         _regular_polygon(4.2, 2.0, 0.2, 8),  # pillar
     ]
     path = ScriptedPath(DEFAULT_LOOP, speed_m_s=0.15, yaw_rate_rad_s=0.3)
-    return World.from_polygons(polygons, path=path, air_temperature_c=20.0)
+    world = World.from_polygons(polygons, path=path, air_temperature_c=20.0)
+    # The corner box carries retro-reflective tape: laser scanners are dazzled by it.
+    sizes = [len(poly) for poly in polygons]
+    reflective = np.zeros(len(world.segments), dtype=bool)
+    start = sum(sizes[:3])
+    reflective[start:start + sizes[3]] = True
+    return World(world.segments, path=path, air_temperature_c=20.0, reflective=reflective)

@@ -9,6 +9,7 @@ followed. pyserial exceptions are translated to :mod:`drivers.errors` with advic
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import os
 import select
@@ -105,6 +106,16 @@ class SerialPort:
         if port is not None:
             with contextlib.suppress(serial.SerialException, OSError):
                 port.close()
+
+    def set_baudrate(self, baudrate: int) -> None:
+        """Change the host's line speed (after the device acknowledged a baud change)."""
+        port = self._require()
+        try:
+            port.baudrate = baudrate
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise TransportError(f"{self.url}: cannot set {baudrate} baud: {exc}") from exc
+        self.settings = dataclasses.replace(self.settings, baudrate=baudrate)
+        self._wake_threshold = 1   # pyserial rewrote termios
 
     def set_wake_threshold(self, n_bytes: int) -> bool:
         """Wake readers only once ``n_bytes`` are buffered (termios VMIN with VTIME 0).

@@ -1,0 +1,262 @@
+"""SICK LMS2xx / PLS twin: a laser scanner behind a pseudo-terminal.
+
+Run it against its driver::
+
+    twin = SickTwin("lidar", PtyLine("/tmp/lidar"), LMS200, world, mount); twin.start()
+
+As the device: silent for ``boot_s`` after power-on, then the 0x90 power-on telegram at
+9600 baud; every request answered by one ACK byte (NAK for a bad CRC) and the reply from
+address 0x80; a baud change answered at the old rate, then the line switches; bytes that
+arrive while the driver's line speed differs from ours are lost (a UART sees framing errors)
+and what we send then reaches the driver as garbage. Installation mode needs the model's
+password; variant (LMS only) and unit changes alter the values per scan; continuous output
+sends the latest complete scan whenever the line is free, so at 9600 baud only a few per
+cent of the mirror's scans get out. Ranges: ray casting in the shared world from the mounting
+pose, Gaussian noise (LMS 5 mm, PLS 17 mm: +-15 mm / +-5 cm at 3 sigma), the model's range
+limit; reflective segments dazzle. Faults: garbage, bad CRC, NAK, dropped reply (FaultPlan),
+stall (``silence``), unplug/replug, and :meth:`power_cycle`.
+
+Mounting: ``mount.yaw`` is the scanner's forward direction, its 90 degree ray; scanner angle
+theta points at ``mount.yaw + theta - 90 deg``.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from drivers.sick import protocol as p
+from drivers.sick.codec import ACK, NAK, Framer, Role, Telegram, encode
+from sims.faults import FaultPlan
+from sims.pty_line import PtyLine
+from sims.serial_twin import SerialTwin, SimClock
+from sims.world import Pose2D, World
+
+
+@dataclass(frozen=True)
+class SickModel:
+    """What differs between the LMS200 and the PLS; the protocol code is shared."""
+
+    name: str
+    type_string: str
+    password: bytes
+    unit_m: float                 # factory unit
+    variants: tuple[tuple[int, int], ...]
+    max_range_m: float            # optical range limit
+    noise_m: float                # 1 sigma
+    bits_per_byte: int            # 10 for 8N1, 11 for 8E1
+    bauds: tuple[int, ...]
+    baud_needs_installation: bool
+    has_variant_command: bool
+
+
+LMS200 = SickModel("LMS200", "LMS200;30106;V02.10", p.PASSWORD_LMS, 0.001,
+                   tuple(p.VARIANTS), 80.0, 0.005, 10, p.BAUD_RATES, False, True)
+PLS101 = SickModel("PLS101", "PLS101-312;V03.01", p.PASSWORD_PLS, 0.01, ((180, 50),), 50.0,
+                   0.0167, 11, (9600, 19200, 38400), True, False)
+
+
+class SickTwin(SerialTwin):
+    """One scanner."""
+
+    boot_s = 1.0            # power-on to the 0x90 telegram (a real LMS: up to about 60 s)
+    mode_latency_s = 0.02   # mode changes (real: up to 3 s)
+    config_write_s = 0.2    # 0x77 EEPROM write (real: up to 7 s)
+
+    def __init__(self, name: str, line: PtyLine, model: SickModel, world: World, mount: Pose2D,
+                 clock: SimClock | None = None, faults: FaultPlan | None = None,
+                 seed: int = 0, address: int = 0) -> None:
+        super().__init__(name, line, 9600, model.bits_per_byte, faults)
+        self.model = model
+        self.world = world
+        self.mount = mount
+        self.clock = clock or SimClock()
+        self.rng = random.Random(seed)
+        self.np_rng = np.random.default_rng(seed)
+        self.address = address
+        self.framer = Framer(Role.DEVICE)
+        self.config = p.QM_EXAMPLE_CONFIG.with_unit(model.unit_m)
+        self.config = p.ConfigBlock(self.config.raw + bytes(2))   # 34-byte block
+        self.variant = (180, 50)
+        self.scans_sent = 0
+        self.scans_skipped = 0
+        self.lost_input_bytes = 0
+        self.requests: list[int] = []   # commands received, for tests
+        self._power_on()
+
+    # --- state -------------------------------------------------------------------------
+    def _power_on(self) -> None:
+        self.set_line(9600)
+        self.framer.reset()
+        self.mode = p.ON_REQUEST
+        self.installation = False
+        self._booted = False
+        self._boot_at = time.monotonic() + self.boot_s
+        self._next_scan = 0.0
+
+    def power_cycle(self) -> None:
+        """Power off and on: back to 9600, silent while booting, then the power-on telegram.
+        (Unit and variant persist: they live in EEPROM.)"""
+        self._power_on()
+
+    def on_plugged(self) -> None:
+        super().on_plugged()
+        self._power_on()   # a replugged cable usually means a power cycle too
+
+    @property
+    def values_per_scan(self) -> int:
+        return p.VARIANTS[self.variant]
+
+    @property
+    def unit_m(self) -> float:
+        return self.config.unit_m
+
+    # --- replies -------------------------------------------------------------------------
+    def _reply(self, command: int, data: bytes = b"", status: int = 0x10) -> None:
+        wire = bytearray(encode(Telegram(0x80 | self.address, command, data, status)))
+        if self.faults.take("bad_crc"):
+            wire[-1] ^= 0xA5
+        self.send(self.faults.apply(bytes(wire), b""))
+
+    def _status_reply(self) -> p.StatusReply:
+        angle, resolution = self.variant
+        return p.StatusReply("V02.10", self.mode, 0, self.config.measuring_mode, angle,
+                             resolution, self.baudrate, False, self.address, self.unit_m,
+                             (0,) * 8)
+
+    def scan_values(self, when_mono_ns: int | None = None) -> np.ndarray:
+        """Raw B0 values of a scan of the world now (device side of the codec)."""
+        angle, resolution = self.variant
+        n = self.values_per_scan
+        start_deg = (180 - angle) / 2
+        theta = np.radians(start_deg + np.arange(n) * resolution / 100.0)
+        origin = self.world.sensor_pose(self.mount, self.clock.world_time(when_mono_ns))
+        ranges, hit = self.world.raycast_hits(origin, theta - math.pi / 2, self.model.max_range_m)
+        noisy = ranges + self.np_rng.normal(0.0, self.model.noise_m, n)
+        mode = p.MEASURING_MODES.get(self.config.measuring_mode, p.MEASURING_MODES[0])
+        counts = np.round(np.maximum(noisy, 0.0) / self.unit_m)
+        raw = np.where(counts >= p.FIRST_SPECIAL, p.ABOVE_MAX, counts)
+        raw = np.where(np.isinf(ranges), p.NO_ECHO, raw)
+        reflective = (hit >= 0) & self.world.reflective[np.maximum(hit, 0)]
+        raw = np.where(reflective, p.DAZZLED, raw)
+        return (raw.astype(np.int64) & mode.distance_mask).astype(np.uint16)
+
+    def _send_scan(self) -> None:
+        data = p.encode_scan(self.scan_values(), self.unit_m)
+        if self.config.real_time_indices:
+            data += bytes((self.scans_sent & 0xFF, self.scans_sent & 0xFF))
+        self._reply(p.SCAN, data)
+        self.scans_sent += 1
+
+    # --- the device loop -----------------------------------------------------------------
+    def serve(self) -> None:
+        now = time.monotonic()
+        if not self._booted:
+            if self.wait_until(self._boot_at):
+                return
+            self._booted = True
+            self._reply(p.POWER_ON, self.model.type_string.ljust(21)[:21].encode("ascii"))
+            return
+        timeout = 0.02
+        if self.mode == p.CONTINUOUS:
+            timeout = max(0.0, min(timeout, self._next_scan - now))
+        data = self.line.read(timeout)
+        if data:
+            if not self.client_baud_matches():
+                self.lost_input_bytes += len(data)   # framing errors: nothing usable
+            else:
+                crc_errors = self.framer.stats.bad_crc
+                for telegram in self.framer.feed(data):
+                    self._handle(telegram)
+                if self.framer.stats.bad_crc > crc_errors:
+                    self.send(bytes((NAK,)))
+        if self.mode == p.CONTINUOUS and time.monotonic() >= self._next_scan:
+            self._stream_once()
+
+    def _stream_once(self) -> None:
+        if self.silenced:
+            self._next_scan = time.monotonic() + 0.01
+            return
+        period = p.scan_period_s(self.variant[1])
+        start = time.monotonic()
+        self._send_scan()
+        # The next complete scan after the line is free again; the ones in between are lost.
+        done = time.monotonic()
+        missed = math.floor((done - start) / period)
+        self.scans_skipped += max(0, missed)
+        self._next_scan = start + (missed + 1) * period
+
+    def _handle(self, telegram: Telegram) -> None:
+        if telegram.address != self.address:
+            return
+        self.requests.append(telegram.command)
+        if self.faults.take("nak"):
+            self.send(bytes((NAK,)))
+            return
+        self.send(bytes((ACK,)))
+        if self.faults.take("drop_reply"):
+            return
+        command, data = telegram.command, telegram.data
+        reply = p.REPLY_OF.get(command)
+        if command == p.MODE and data:
+            self._mode(data[0], data[1:])
+        elif command == p.REQUEST_SCAN:
+            self._send_scan()
+        elif command == p.STATUS:
+            self._reply(reply, p.encode_status(self._status_reply()))
+        elif command == p.ERRORS:
+            self._reply(reply, b"")
+        elif command == p.DEVICE_TYPE:
+            self._reply(reply, self.model.type_string.encode("ascii"))
+        elif command == p.VARIANT and self.model.has_variant_command and len(data) == 4:
+            wanted = (int.from_bytes(data[:2], "little"), int.from_bytes(data[2:], "little"))
+            ok = wanted in self.model.variants
+            if ok:
+                self.variant = wanted
+            angle, resolution = self.variant
+            self._reply(reply, bytes((int(ok),)) + angle.to_bytes(2, "little")
+                        + resolution.to_bytes(2, "little"))
+        elif command == p.READ_CONFIG:
+            self._reply(reply, self.config.raw)
+        elif command == p.WRITE_CONFIG and self.installation and len(data) in (32, 34):
+            if self.wait_until(time.monotonic() + self.config_write_s):
+                return
+            self.config = p.ConfigBlock(bytes(data) + self.config.raw[len(data):])
+            self._reply(reply, b"\x01" + self.config.raw[: len(data)])
+        elif command == p.RESET:
+            self._reply(p.RESET_ACK)
+            self._power_on()
+        else:
+            self._reply(p.REFUSED, bytes((command,)))
+
+    def _mode(self, code: int, extra: bytes) -> None:
+        if self.wait_until(time.monotonic() + self.mode_latency_s):
+            return
+        if code == p.INSTALLATION:
+            ok = extra == self.model.password
+            self.installation = self.installation or ok
+            self._reply(0xA0, b"\x00" if ok else b"\x01")
+        elif code in p.BAUD_OF_MODE:
+            baud = p.BAUD_OF_MODE[code]
+            allowed = baud in self.model.bauds and (
+                self.installation or not self.model.baud_needs_installation)
+            self._reply(0xA0, b"\x00" if allowed else b"\x01")   # at the old rate
+            if allowed:
+                self.set_line(baud)
+                self.framer.reset()
+        elif code in (p.CONTINUOUS, p.ON_REQUEST):
+            self.mode = code
+            self.installation = False
+            self._reply(0xA0, b"\x00")
+            self._next_scan = time.monotonic() + p.scan_period_s(self.variant[1])
+        else:
+            self._reply(0xA0, b"\x01")
+
+
+def with_variant(model: SickModel, variant: tuple[int, int]) -> SickModel:
+    """A copy of ``model`` whose factory variant is ``variant`` (for tests)."""
+    return replace(model, variants=(variant, *[v for v in model.variants if v != variant]))
