@@ -71,7 +71,8 @@ def test_defaults_keep_the_bus_on_loopback(tmp_path):
 
 def test_the_built_in_robot_is_all_twins():
     config = load_default()
-    assert len(config.devices) == 8
+    assert len(config.devices) == 9
+    assert {d.kind for d in config.devices} == {"maxbotix", "srf02", "sick_lms"}
     assert all(d.twin for d in config.devices)
 
 

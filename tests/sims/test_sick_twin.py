@@ -1,0 +1,242 @@
+"""SICK session against its twin over a real pseudo-terminal: start-up, variants, faults."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drivers.errors import DeviceTimeout, DriverError, ProtocolError
+from drivers.sick import protocol as p
+from drivers.sick.session import SickSession, SickSettings
+from drivers.transport.serial import SerialPort, SerialSettings
+from sims.faults import FaultPlan
+from sims.pty_line import PtyLine
+from sims.sick_twin import LMS200, PLS101, SickTwin
+from sims.world import Pose2D, World
+
+# A wall 2 m in front of the scanner (its forward = world +y), a reflector strip on it.
+SCENE = World([[-5.0, 2.0, -0.5, 2.0], [-0.5, 2.0, 0.5, 2.0], [0.5, 2.0, 5.0, 2.0]],
+              reflective=[False, True, False])
+FORWARD = Pose2D(0.0, 0.0, math.pi / 2)
+FAST = dict(boot_timeout_s=3.0, reply_timeout_s=0.5, mode_timeout_s=1.0, config_timeout_s=2.0)
+
+
+@pytest.fixture
+def scanner(tmp_path):
+    made = []
+
+    def make(model=LMS200, settings=None, boot_s=0.2, parity="N", **twin_attrs):
+        line = PtyLine(str(tmp_path / f"lidar{len(made)}"))
+        twin = SickTwin("lidar", line, model, SCENE, FORWARD,
+                        faults=FaultPlan(garbage_on_plug=False))
+        twin.boot_s = boot_s
+        for key, value in twin_attrs.items():
+            setattr(twin, key, value)
+        twin.start()
+        settings = settings or SickSettings(**FAST)
+        session = SickSession(SerialPort(line.link_path, SerialSettings(9600, 8, parity, 1)),
+                              settings, "lidar")
+        made.append((twin, session))
+        return twin, session
+
+    yield make
+    for twin, session in made:
+        session.close()
+        twin.close()
+
+
+def scans(session, n, timeout=10.0):
+    out = []
+    deadline = time.monotonic() + timeout
+    while len(out) < n:
+        assert time.monotonic() < deadline, f"only {len(out)} scans"
+        out += [m.value for m in session.poll()]
+    return out
+
+
+def test_full_start_up_to_500k_continuous(scanner):
+    twin, session = scanner()
+    session.open()
+    assert session.device_type.startswith("LMS200")
+    assert twin.baudrate == 500000 and session.baud == 500000
+    # power-on waited out, request mode first, baud, variant, read-backs, continuous
+    order = [c for c in twin.requests if c != p.ERRORS]
+    assert order[:2] == [p.MODE, p.MODE] and p.VARIANT in order
+    assert {p.DEVICE_TYPE, p.STATUS, p.READ_CONFIG} <= set(order) and twin.mode == p.CONTINUOUS
+    got = scans(session, 20)
+    assert all(len(s.ranges) == 361 for s in got)
+    # 180 deg / 0.5 deg interlaced: complete scans at 37.5 Hz, every one of them at 500 kBd
+    stamps = [s.stamp_mono_ns for s in got]
+    assert (stamps[-1] - stamps[0]) / 1e9 / (len(stamps) - 1) == pytest.approx(2 / 75, rel=0.05)
+    assert twin.scans_skipped == 0
+    s = got[-1]
+    assert s.angle_min == 0.0 and s.angle_increment == pytest.approx(math.radians(0.5))
+    assert s.scan_time == pytest.approx(2 / 75)
+    assert s.time_increment == pytest.approx(0.5 / 360 / 75)
+
+
+def test_a_scan_matches_the_world(scanner):
+    twin, session = scanner()
+    session.open()
+    scan = scans(session, 3)[-1]
+    theta = np.radians(np.arange(361) * 0.5)
+    truth = SCENE.raycast(FORWARD, theta - math.pi / 2, 80.0)
+    reflector = np.zeros(361, bool)
+    reflector[(np.abs(2.0 / np.tan(theta[1:-1])) <= 0.5).nonzero()[0] + 1] = True
+    finite = np.isfinite(truth) & ~reflector & (truth < 8.0)
+    err = np.abs(scan.ranges[finite] - truth[finite])
+    assert np.percentile(err, 99) < 0.02            # +-15 mm noise, 1 mm counts
+    assert np.all(np.isnan(scan.ranges[reflector]))  # dazzled by the reflector: NaN
+    assert scan.dazzled == reflector.sum()
+    beyond = ~np.isfinite(truth) | (truth >= 8.0)   # nothing there, or past the 8 m mm range
+    assert np.all(scan.ranges[beyond] == np.inf)
+
+
+def test_first_ray_stamp(scanner):
+    twin, session = scanner()
+    session.open()
+    sent = []
+    twin.on_frame = lambda data, last_ns: sent.append(last_ns)
+    got = scans(session, 10)
+    # the twin measures a scan as it starts sending it; the driver backs off the wire time
+    wire = p.wire_time_s(732, 500000)
+    first_ray_offset = 1 / 75 + (180 / 360) / 75
+    errors = []
+    for s in got[2:]:
+        last = min(sent, key=lambda t: abs(t - s.receive_mono_ns))
+        errors.append(abs(s.stamp_mono_ns - (last - int((wire + first_ray_offset) * 1e9))))
+    assert sorted(errors)[len(errors) // 2] < 3e6
+
+
+@pytest.mark.parametrize(("angle", "cdeg", "n"), [(100, 25, 401), (100, 100, 101), (180, 100, 181)])
+def test_variants(scanner, angle, cdeg, n):
+    twin, session = scanner(settings=SickSettings(angle_deg=angle, resolution_cdeg=cdeg, **FAST))
+    session.open()
+    got = scans(session, 3)
+    assert all(len(s.ranges) == n for s in got)
+    assert got[0].angle_min == pytest.approx(math.radians((180 - angle) / 2))
+    assert twin.variant == (angle, cdeg)
+
+
+def test_unit_change_through_installation_mode(scanner):
+    twin, session = scanner(settings=SickSettings(unit_m=0.01, **FAST))
+    session.open()
+    assert twin.config.unit_m == 0.01 and p.WRITE_CONFIG in twin.requests
+    scan = scans(session, 2)[-1]
+    assert scan.ranges[100] == pytest.approx(2.0 / math.sin(math.radians(50)), abs=0.03)
+    assert np.isnan(scan.ranges[180])      # the reflector straight ahead dazzles
+    assert scan.range_max == pytest.approx(80.0)
+
+
+def test_wrong_password_is_refused(scanner):
+    twin, session = scanner(settings=SickSettings(unit_m=0.01, password=b"WRONG_PW", **FAST))
+    with pytest.raises(ProtocolError, match="password"):
+        session.open()
+
+
+def test_request_mode(scanner):
+    twin, session = scanner(settings=SickSettings(continuous=False, **FAST))
+    session.open()
+    got = scans(session, 3)
+    assert len(got[0].ranges) == 361 and twin.mode == p.ON_REQUEST
+    assert twin.requests.count(p.REQUEST_SCAN) == 3
+
+
+def test_baud_probe_finds_a_scanner_left_at_another_rate(scanner):
+    twin, session = scanner(settings=SickSettings(baud=38400, **FAST), boot_s=0.0)
+    deadline = time.monotonic() + 5
+    while twin.framer.stats.frames == 0 and not twin._booted:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    twin.set_line(19200)          # as a previous run left it (no power cycle since)
+    session.open()
+    assert session.counters.probes >= 1 and twin.baudrate == 38400 and session.baud == 38400
+    assert scans(session, 2)
+    assert twin.lost_input_bytes > 0   # what it sent at the wrong rate was framing garbage
+
+
+def test_low_baud_skips_scans(scanner):
+    twin, session = scanner(settings=SickSettings(baud=38400, angle_deg=180,
+                                                  resolution_cdeg=100, **FAST))
+    session.open()
+    got = scans(session, 6, timeout=20)
+    period = (got[-1].stamp_mono_ns - got[0].stamp_mono_ns) / 1e9 / (len(got) - 1)
+    # 372 bytes take 96.9 ms at 38400: the next complete scan after that, 8 mirror turns
+    assert period == pytest.approx(8 / 75, rel=0.1)
+    assert twin.scans_skipped >= 5 * 7
+
+
+def test_pls_variant_of_the_same_code(scanner):
+    settings = SickSettings(variant="pls", baud=38400, unit_m=0.01, password=p.PASSWORD_PLS,
+                            bits_per_byte=11, max_range_m=50.0, **FAST)
+    twin, session = scanner(model=PLS101, settings=settings, parity="E")
+    session.open()
+    assert twin.baudrate == 38400 and p.VARIANT not in twin.requests
+    scan = scans(session, 2)[-1]
+    assert len(scan.ranges) == 361
+    assert scan.ranges[100] == pytest.approx(2.0 / math.sin(math.radians(50)), abs=0.07)
+
+
+@pytest.mark.parametrize("fault", ["nak", "drop_reply", "bad_crc", "garbage"])
+def test_start_up_survives_faults(scanner, fault):
+    twin, session = scanner()
+    twin.faults.inject(fault, 2)
+    session.open()
+    assert twin.faults.injected[fault] == 2
+    assert scans(session, 3)
+    c = session.counters
+    assert c.retries + c.naks + session.framer.stats.bad_crc + c.timeouts >= 1
+
+
+@pytest.mark.parametrize("fault", ["bad_crc", "garbage", "truncate"])
+def test_streaming_faults_cost_one_scan_each(scanner, fault):
+    twin, session = scanner()
+    session.open()
+    scans(session, 3)
+    before = twin.scans_sent
+    twin.faults.inject(fault, 3)
+    got = scans(session, 10)
+    sent = twin.scans_sent - before
+    lost = sent - len(got)
+    assert 0 <= lost <= 4   # the three damaged scans (and at most one in flight at the end)
+    assert all(len(s.ranges) == 361 for s in got)
+
+
+def reopen_until_streaming(session, timeout=15.0):
+    """What the supervisor does after an error: close, reopen (re-probing), stream."""
+    deadline = time.monotonic() + timeout
+    while True:
+        session.close()
+        try:
+            session.open()
+            return scans(session, 2)
+        except DriverError:
+            assert time.monotonic() < deadline, "never recovered"
+
+
+@pytest.mark.parametrize("event", ["stall", "power_cycle", "unplug"])
+def test_silence_is_detected_and_recovered(scanner, event):
+    twin, session = scanner()
+    session.open()
+    scans(session, 2)
+    if event == "stall":
+        twin.silence(1.0)
+    elif event == "power_cycle":
+        twin.power_cycle()
+    else:
+        twin.unplug(replug_after_s=0.5)
+    with pytest.raises(DriverError):
+        scans(session, 1000, timeout=10)
+    assert reopen_until_streaming(session)
+    assert twin.baudrate == 500000
+
+
+def test_pls_settings_are_checked_against_the_status(scanner):
+    twin, session = scanner(settings=replace(SickSettings(**FAST), angle_deg=100,
+                                             resolution_cdeg=100), model=PLS101, parity="E")
+    with pytest.raises((ProtocolError, DeviceTimeout)):
+        session.open()
