@@ -95,7 +95,7 @@ class SickTwin(SerialTwin):
         self.mode = p.ON_REQUEST
         self.installation = False
         self._booted = False
-        self._boot_at = time.monotonic() + self.boot_s
+        self._boot_at: float | None = None   # set when the boot starts: boot_s may change
         self._next_scan = 0.0
 
     def power_cycle(self) -> None:
@@ -156,6 +156,8 @@ class SickTwin(SerialTwin):
     def serve(self) -> None:
         now = time.monotonic()
         if not self._booted:
+            if self._boot_at is None:
+                self._boot_at = now + self.boot_s
             if self.wait_until(self._boot_at):
                 return
             self._booted = True

@@ -2,9 +2,10 @@
 
 Start-up, as a careful driver does it (sick-lms2xx.md sections 4-12):
 
-1. Open at ``connect_baud`` (9600) and ping (0x32, errors). No answer: the scanner may be
-   booting, so wait up to ``boot_timeout_s`` for its 0x90 power-on telegram; still nothing:
-   probe the other rates with the same ping.
+1. Open at ``connect_baud`` (9600) and ping (0x32, errors). No answer: probe the other
+   rates with the same ping (a scanner left at 500 kBd by an earlier run). Still nothing: it
+   may be booting (silent until its 0x90 power-on telegram, up to a minute), so listen for
+   that at 9600 and probe again, in turn, until ``boot_timeout_s``.
 2. ``20 25`` (values on request) before any other setting.
 3. Baud: the A0 reply comes at the old rate, then the host switches; a ping confirms. The
    PLS needs installation mode first. A lost reply means the rate is unknown: re-probe.
@@ -72,6 +73,11 @@ class SickSettings:
     silence_scans: int = 5
     output_delay_s: float = 0.0
     max_range_m: float = 80.0
+
+    @property
+    def probe_rates(self) -> tuple[int, ...]:
+        """The rates the scanner can be at: the PLS has no 500 kBd."""
+        return p.BAUD_RATES if self.variant == "lms" else (9600, 19200, 38400)
 
     @property
     def values(self) -> int:
@@ -241,20 +247,25 @@ class SickSession:
         self.framer.reset()
         self.baud = baud
 
-    def _probe(self) -> None:
-        """Find the rate the scanner listens at."""
-        order = [self.baud, self.settings.baud, *p.BAUD_RATES]
+    def _probe(self, skip: int | None = None) -> bool:
+        """Find the rate the scanner listens at: ping at each rate, current one first
+        (``skip``: a rate just tried)."""
+        order = [self.baud, self.settings.baud, *self.settings.probe_rates]
         for baud in dict.fromkeys(order):
             if self.stop.is_set():
                 break
+            if baud == skip:
+                continue
             self.counters.probes += 1
             self._switch_host(baud)
             if self._ping():
-                return
-        raise DeviceTimeout(f"{self.port.url}: no answer at any of {', '.join(map(str, order))}")
+                return True
+        return False
 
-    def _wait_power_on(self) -> bool:
-        deadline = time.monotonic() + self.settings.boot_timeout_s
+    def _wait_power_on(self, seconds: float) -> bool:
+        """Listen at 9600 for the 0x90 power-on telegram."""
+        self._switch_host(9600)
+        deadline = time.monotonic() + seconds
         while time.monotonic() < deadline and not self.stop.is_set():
             data, _ = self._read(0.1)
             for event in self.framer.feed(data) if data else []:
@@ -262,6 +273,21 @@ class SickSession:
                     self.device_type = p.decode_text(event.data)
                     return True
         return False
+
+    def _find_scanner(self) -> None:
+        """Ping; else probe the rates; else the scanner may be booting (silent until its
+        power-on telegram, up to a minute) or stalled: alternate listening for the power-on
+        telegram and probing until ``boot_timeout_s``."""
+        if self._ping() or self._probe(skip=self.baud):
+            return
+        deadline = time.monotonic() + self.settings.boot_timeout_s
+        while time.monotonic() < deadline and not self.stop.is_set():
+            if self._wait_power_on(min(1.0, deadline - time.monotonic())) and self._ping():
+                return
+            if self._probe():
+                return
+        raise DeviceTimeout(f"{self.port.url}: no answer at any rate within "
+                            f"{self.settings.boot_timeout_s:.0f} s")
 
     def _installation(self) -> None:
         reply = self._transact(p.installation_request(self.settings.password,
@@ -278,8 +304,7 @@ class SickSession:
 
     def _start_up(self) -> None:
         s = self.settings
-        if not self._ping() and not (self._wait_power_on() and self._ping()):
-            self._probe()
+        self._find_scanner()
         self._mode(p.ON_REQUEST)
         if self.baud != s.baud:
             if s.variant == "pls":
@@ -288,13 +313,13 @@ class SickSession:
                 reply = self._transact(p.baud_request(s.baud, s.address), 0xA0,
                                        s.mode_timeout_s)
             except DeviceTimeout:
-                self._probe()   # the reply was lost: the rate is unknown
+                self._probe()   # the reply was lost: the rate is unknown, find it
             else:
                 if not p.decode_mode_reply(reply.data):
                     raise ProtocolError(f"baud {s.baud} refused")
                 self._switch_host(s.baud)
-            if not self._ping():
-                self._probe()
+            if not self._ping() and not self._probe():
+                raise DeviceTimeout(f"{self.port.url}: lost the scanner after a baud change")
             if self.baud != s.baud:
                 raise ProtocolError(f"scanner stayed at {self.baud} baud")
             if s.variant == "pls":

@@ -110,9 +110,11 @@ class SerialPort:
     def set_baudrate(self, baudrate: int) -> None:
         """Change the host's line speed (after the device acknowledged a baud change)."""
         port = self._require()
+        if baudrate == port.baudrate:
+            return   # (re-applying termios on a pty with parity fails with EINVAL)
         try:
             port.baudrate = baudrate
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except (serial.SerialException, OSError, ValueError, termios.error) as exc:
             raise TransportError(f"{self.url}: cannot set {baudrate} baud: {exc}") from exc
         self.settings = dataclasses.replace(self.settings, baudrate=baudrate)
         self._wake_threshold = 1   # pyserial rewrote termios

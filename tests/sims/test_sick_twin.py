@@ -29,7 +29,7 @@ FAST = dict(boot_timeout_s=3.0, reply_timeout_s=0.5, mode_timeout_s=1.0, config_
 def scanner(tmp_path):
     made = []
 
-    def make(model=LMS200, settings=None, boot_s=0.2, parity="N", **twin_attrs):
+    def make(model=LMS200, settings=None, boot_s=0.0, parity="N", **twin_attrs):
         line = PtyLine(str(tmp_path / f"lidar{len(made)}"))
         twin = SickTwin("lidar", line, model, SCENE, FORWARD,
                         faults=FaultPlan(garbage_on_plug=False))
@@ -59,7 +59,7 @@ def scans(session, n, timeout=10.0):
 
 
 def test_full_start_up_to_500k_continuous(scanner):
-    twin, session = scanner()
+    twin, session = scanner(boot_s=0.5)   # opened while the scanner still boots
     session.open()
     assert session.device_type.startswith("LMS200")
     assert twin.baudrate == 500000 and session.baud == 500000
@@ -148,10 +148,6 @@ def test_request_mode(scanner):
 
 def test_baud_probe_finds_a_scanner_left_at_another_rate(scanner):
     twin, session = scanner(settings=SickSettings(baud=38400, **FAST), boot_s=0.0)
-    deadline = time.monotonic() + 5
-    while twin.framer.stats.frames == 0 and not twin._booted:
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
     twin.set_line(19200)          # as a previous run left it (no power cycle since)
     session.open()
     assert session.counters.probes >= 1 and twin.baudrate == 38400 and session.baud == 38400
@@ -189,7 +185,8 @@ def test_start_up_survives_faults(scanner, fault):
     assert twin.faults.injected[fault] == 2
     assert scans(session, 3)
     c = session.counters
-    assert c.retries + c.naks + session.framer.stats.bad_crc + c.timeouts >= 1
+    f = session.framer.stats
+    assert c.retries + c.naks + f.bad_crc + f.junk_bytes + c.timeouts >= 1
 
 
 @pytest.mark.parametrize("fault", ["bad_crc", "garbage", "truncate"])
