@@ -142,7 +142,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def _sim_control(twins: Any, stop: threading.Event) -> None:
     """Fault injection from stdin, one JSON object a line, e.g.
     ``{"name": "sonar_front", "fault": "unplug"}``; faults: unplug, replug, silence (with
-    ``seconds``), stray, drop_cr, truncate, garbage (with ``count``). Answers on stdout."""
+    ``seconds``), power_cycle (scanners), stray, drop_cr, truncate, garbage, bad_crc, nak,
+    drop_reply (with ``count``). Answers on stdout."""
     for line in sys.stdin:
         if stop.is_set():
             return
@@ -157,6 +158,8 @@ def _sim_control(twins: Any, stop: threading.Event) -> None:
                 twin.replug()
             elif fault == "silence":
                 twin.silence(float(request.get("seconds", 1.0)))
+            elif fault == "power_cycle" and hasattr(twin, "power_cycle"):
+                twin.power_cycle()
             else:
                 twin.faults.inject(fault, int(request.get("count", 1)))
             print(json.dumps({"ok": True, **request}), flush=True)

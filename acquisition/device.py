@@ -78,6 +78,7 @@ class DeviceRuntime:
         self.streamed_since_open = False
         self.last_error = ""
         self.last_measurement_ns: int | None = None
+        self._last_receive_ns: int | None = None
         self.last_value: Any = None
         self.port = ""
         self.session_stats: Callable[[], ChannelStats] = ChannelStats
@@ -99,11 +100,15 @@ class DeviceRuntime:
     def record(self, value: Any, receive_ns: int) -> None:
         """A measurement arrived: publish its messages and update the counters."""
         with self.lock:
-            previous = self.last_measurement_ns
-            if previous is not None and self.state == STREAMING and self.period_s > 0:
+            # Missed = readings the device's period says should have come and did not,
+            # across stalls and reconnects too (the gap is measured from the last reading
+            # ever received, not from the last reopen).
+            previous = self._last_receive_ns
+            if previous is not None and self.period_s > 0:
                 gap = (receive_ns - previous) / 1e9
                 if gap > 1.5 * self.period_s:
                     self.missed += max(0, round(gap / self.period_s) - 1)
+            self._last_receive_ns = receive_ns
             self.last_measurement_ns = receive_ns
             self.last_value = value
             self.rate.add(receive_ns)
