@@ -1,5 +1,5 @@
 """Daemon CPU per device: the built-in robot's 8 sonars served by `percept sim` in another
-process, read by `percept run`, against the same daemon with no devices (the baseline cost
+process (its LIDAR is left out here: bench/sick.py measures it), read by `percept run`, against the same daemon with no devices (the baseline cost
 of an idle Zenoh router and main loop). CPU time from /proc over a fixed window.
 """
 
@@ -19,7 +19,8 @@ WARMUP_S = 3.0
 
 def daemon_config(path: str, endpoint: str, ports: dict[str, dict]) -> None:
     lines = [f'[bus]\nprefix = "cpu"\nlisten = ["{endpoint}"]\n']
-    for device in load_default().devices if ports else ():
+    sonars = [d for d in load_default().devices if d.kind in ("maxbotix", "srf02")]
+    for device in sonars if ports else ():
         entry = ports[device.name]
         lines.append(f'[[device]]\nname = "{device.name}"\nkind = "{device.kind}"\n'
                      f'port = "{entry["port"]}"\n')

@@ -7,12 +7,12 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench import cpu, decoder, latency  # noqa: E402
+from bench import cpu, decoder, latency, sick  # noqa: E402
 
 
 def main() -> None:
     for name, module in (("decoder throughput", decoder), ("end-to-end latency", latency),
-                         ("daemon CPU", cpu)):
+                         ("daemon CPU", cpu), ("SICK LMS2xx", sick)):
         print(f"== {name} ==", flush=True)
         module.main()
         print(flush=True)

@@ -223,3 +223,11 @@ def test_config_block_fields():
     assert block.with_unit(0.01).unit_m == 0.01 and len(block.with_unit(0.01).raw) == 34
     with pytest.raises(ValueError):
         p.decode_config(bytes(10))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=1100))
+def test_table_crc_equals_the_reference_loop(data):
+    from drivers.sick.crc import crc16_reference
+
+    assert crc16(data) == crc16_reference(data)
