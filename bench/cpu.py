@@ -1,6 +1,7 @@
 """Daemon CPU per device: the built-in robot's 8 sonars served by `percept sim` in another
-process (its LIDAR is left out here: bench/sick.py measures it), read by `percept run`, against the same daemon with no devices (the baseline cost
-of an idle Zenoh router and main loop). CPU time from /proc over a fixed window.
+process (its LIDAR is left out here: bench/sick.py measures it), read by `percept run`,
+against the same daemon with no devices (the baseline cost of an idle Zenoh router and main
+loop). CPU time from /proc over a fixed window.
 """
 
 from __future__ import annotations
