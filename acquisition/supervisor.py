@@ -55,6 +55,9 @@ class LinkSupervisor(threading.Thread):
         for device in devices:
             device.port = port
 
+    def _touch(self) -> None:
+        self.heartbeat = time.monotonic()
+
     def _set_all(self, state: str, error: str | None = None) -> None:
         for device in self.devices.values():
             device.set_state(state, error)
@@ -77,6 +80,9 @@ class LinkSupervisor(threading.Thread):
             self._set_all(STOPPED, f"cannot build the session: {exc}")
             return
         self.session = session
+        if hasattr(session, "progress"):
+            # long start-ups (a booting scanner, a 7 s config write) still check in
+            session.progress = self._touch
         for name, device in self.devices.items():
             device.session_stats = lambda n=name: session.stats(n)
         while not self.stop_event.is_set():

@@ -86,6 +86,9 @@ class SickTwin(SerialTwin):
         self.scans_skipped = 0
         self.lost_input_bytes = 0
         self.requests: list[int] = []   # commands received, for tests
+        self.first_rays: list[int] = []  # mono ns of the first ray of each scan sent
+        self._power_cycle_requested = False
+        self._mute_next_reply = False
         self._power_on()
 
     # --- state -------------------------------------------------------------------------
@@ -99,9 +102,10 @@ class SickTwin(SerialTwin):
         self._next_scan = 0.0
 
     def power_cycle(self) -> None:
-        """Power off and on: back to 9600, silent while booting, then the power-on telegram.
-        (Unit and variant persist: they live in EEPROM.)"""
-        self._power_on()
+        """Power off and on: back to 9600, deaf and silent while booting, then the power-on
+        telegram. (Unit and variant persist: they live in EEPROM.) Thread safe: the twin's
+        own thread carries it out."""
+        self._power_cycle_requested = True
 
     def on_plugged(self) -> None:
         super().on_plugged()
@@ -117,6 +121,9 @@ class SickTwin(SerialTwin):
 
     # --- replies -------------------------------------------------------------------------
     def _reply(self, command: int, data: bytes = b"", status: int = 0x10) -> None:
+        if self._mute_next_reply:   # drop_reply: the command took effect, its reply is lost
+            self._mute_next_reply = False
+            return
         wire = bytearray(encode(Telegram(0x80 | self.address, command, data, status)))
         if self.faults.take("bad_crc"):
             wire[-1] ^= 0xA5
@@ -155,11 +162,17 @@ class SickTwin(SerialTwin):
     # --- the device loop -----------------------------------------------------------------
     def serve(self) -> None:
         now = time.monotonic()
+        if self._power_cycle_requested:
+            self._power_cycle_requested = False
+            self._power_on()
         if not self._booted:
             if self._boot_at is None:
                 self._boot_at = now + self.boot_s
-            if self.wait_until(self._boot_at):
-                return
+            while time.monotonic() < self._boot_at:   # booting: deaf, what arrives is lost
+                self.lost_input_bytes += len(self.line.read(min(0.02, self._boot_at - now)))
+                if self.stop_event.is_set() or self._power_cycle_requested:
+                    return
+                now = time.monotonic()
             self._booted = True
             self._reply(p.POWER_ON, self.model.type_string.ljust(21)[:21].encode("ascii"))
             return
@@ -167,6 +180,9 @@ class SickTwin(SerialTwin):
         if self.mode == p.CONTINUOUS:
             timeout = max(0.0, min(timeout, self._next_scan - now))
         data = self.line.read(timeout)
+        if data and self.silenced:
+            self.lost_input_bytes += len(data)   # stalled: the firmware hears nothing either
+            data = b""
         if data:
             if not self.client_baud_matches():
                 self.lost_input_bytes += len(data)   # framing errors: nothing usable
@@ -180,17 +196,22 @@ class SickTwin(SerialTwin):
             self._stream_once()
 
     def _stream_once(self) -> None:
-        if self.silenced:
-            self._next_scan = time.monotonic() + 0.01
-            return
+        """Send the scan completed at ``_next_scan`` (its last ray); the mirror keeps its
+        own schedule, so the next complete scan after the line is free is sent next and
+        those in between are lost (below 500 kBd, most of them)."""
         period = p.scan_period_s(self.variant[1])
-        start = time.monotonic()
-        self._send_scan()
-        # The next complete scan after the line is free again; the ones in between are lost.
-        done = time.monotonic()
-        missed = math.floor((done - start) / period)
-        self.scans_skipped += max(0, missed)
-        self._next_scan = start + (missed + 1) * period
+        due = self._next_scan
+        if not self.silenced:
+            angle, resolution = self.variant
+            first_ray = due - (p.interlace(resolution) - 1) / p.MIRROR_HZ \
+                - (angle / 360.0) / p.MIRROR_HZ
+            self.first_rays = [*self.first_rays[-255:],
+                               int(first_ray * 1e9)]
+            self._send_scan()
+        behind = time.monotonic() - due
+        skipped = max(0, math.floor(behind / period))
+        self.scans_skipped += skipped
+        self._next_scan = due + (skipped + 1) * period
 
     def _handle(self, telegram: Telegram) -> None:
         if telegram.address != self.address:
@@ -201,7 +222,7 @@ class SickTwin(SerialTwin):
             return
         self.send(bytes((ACK,)))
         if self.faults.take("drop_reply"):
-            return
+            self._mute_next_reply = True
         command, data = telegram.command, telegram.data
         reply = p.REPLY_OF.get(command)
         if command == p.MODE and data:

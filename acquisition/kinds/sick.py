@@ -104,6 +104,8 @@ class SickKind:
                     refuse("unit", "the PLS measures in cm only")
                 if q["baud"] == 500000:
                     refuse("baud", "the PLS runs at 9600, 19200 or 38400 baud")
+                if q["connect_baud"] == 500000:
+                    refuse("connect_baud", "the PLS runs at 9600, 19200 or 38400 baud")
 
     def link_id(self, device: DeviceConfig) -> str:
         return device.name

@@ -94,6 +94,10 @@ class Framer:
     role: Role = Role.HOST
     stats: FramerStats = field(default_factory=FramerStats)
     _buffer: bytearray = field(default_factory=bytearray)
+    _dead: int = 0        # bytes still inside a rejected candidate: junk, not ACK/NAK/frames
+    _fed: int = 0         # bytes fed so far (stream position of the buffer's end)
+    ends: list[int] = field(default_factory=list)  # per telegram of the last feed: bytes
+                                                   # that followed its CRC in that feed
 
     @property
     def pending(self) -> int:
@@ -111,20 +115,26 @@ class Framer:
         return max(1, total - len(buf))
 
     def feed(self, data: bytes) -> list[Event]:
+        """Events completed by ``data``. Afterwards ``ends[i]`` is the number of bytes of
+        ``data`` that followed the i-th telegram's last byte (for receive stamps)."""
         self._buffer += data
+        self._fed += len(data)
+        self.ends = []
         return self._drain()
 
     def flush(self) -> list[Event]:
         """After a silence: the candidate at the front can never complete. Count it as
         truncated, and rescan what follows it (which may hold whole telegrams)."""
         events: list[Event] = []
+        self.ends = []
+        if self._buffer and self._buffer[0] == STX:
+            self.stats.truncated += 1
+            self._reject()
         while self._buffer:
-            if self._buffer[0] == STX:
-                self.stats.truncated += 1
-            else:
-                self.stats.junk_bytes += 1
-            del self._buffer[0]
             events += self._drain()
+            if self._buffer:
+                self.stats.junk_bytes += 1
+                self._skip(1)
         return events
 
     def reset(self) -> None:
@@ -132,6 +142,20 @@ class Framer:
         if self._buffer:
             self.stats.junk_bytes += len(self._buffer)
         self._buffer.clear()
+        self._dead = 0
+
+    def _skip(self, n: int) -> None:
+        del self._buffer[:n]
+        self._dead = max(0, self._dead - n)
+
+    def _reject(self) -> None:
+        """Drop a candidate STX that turned out not to start a good frame. Its would-be
+        extent is a dead window: bytes in it are junk (a 0x06 there is no ACK), and failed
+        candidates in it are not counted again; good frames in it are still found."""
+        buf = self._buffer
+        extent = 4 + int.from_bytes(buf[2:4], "little") + 2 if len(buf) >= 4 else len(buf)
+        self._dead = max(self._dead - 1, min(extent, MAX_LEN + 6) - 1)
+        del buf[0]
 
     def _address_ok(self, address: int) -> bool:
         return bool(address & REPLY_BIT) if self.role is Role.HOST else address < REPLY_BIT
@@ -144,6 +168,11 @@ class Framer:
             if buf[0] != STX:
                 start = buf.find(STX)
                 skipped = buf[: len(buf) if start < 0 else start]
+                if self._dead:
+                    dead = min(self._dead, len(skipped))
+                    self.stats.junk_bytes += dead
+                    self._skip(dead)
+                    continue
                 if self.role is Role.HOST:
                     for byte in skipped:
                         if byte == ACK:
@@ -156,21 +185,29 @@ class Framer:
                             self.stats.junk_bytes += 1
                 else:
                     self.stats.junk_bytes += len(skipped)
-                del buf[: len(skipped)]
+                self._skip(len(skipped))
                 continue
             if len(buf) < 4:
                 break
             length = int.from_bytes(buf[2:4], "little")
             if not self._address_ok(buf[1]) or not minimum <= length <= MAX_LEN:
-                self.stats.bad_header += 1
-                del buf[0]
+                if self._dead:
+                    self.stats.junk_bytes += 1
+                    self._skip(1)
+                else:
+                    self.stats.bad_header += 1
+                    self._reject()
                 continue
             total = 4 + length + 2
             if len(buf) < total:
                 break
             if crc16(buf[: 4 + length]) != int.from_bytes(buf[4 + length: total], "little"):
-                self.stats.bad_crc += 1
-                del buf[0]
+                if self._dead:
+                    self.stats.junk_bytes += 1
+                    self._skip(1)
+                else:
+                    self.stats.bad_crc += 1
+                    self._reject()
                 continue
             body = bytes(buf[4: 4 + length])
             if self.role is Role.HOST:
@@ -178,5 +215,7 @@ class Framer:
             else:
                 events.append(Telegram(buf[1], body[0], body[1:]))
             self.stats.frames += 1
-            del buf[:total]
+            self._skip(total)
+            self._dead = 0
+            self.ends.append(len(buf))   # bytes already buffered behind this telegram
         return events

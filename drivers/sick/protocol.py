@@ -240,9 +240,11 @@ class StatusReply:
 
 
 def decode_status(data: bytes) -> StatusReply:
-    """Decode B1 data (152 bytes; sick-lms2xx.md section 7, offsets minus one)."""
-    if len(data) < StatusReply.LENGTH:
-        raise ValueError(f"status reply has {len(data)} bytes, expected {StatusReply.LENGTH}")
+    """Decode B1 data (sick-lms2xx.md section 7, offsets minus one). The telegram listing
+    sums to 146 bytes but frames 152 (open question 5): we send 152 and accept anything
+    that reaches the last field we read (units, offset 122)."""
+    if len(data) < 122:
+        raise ValueError(f"status reply has {len(data)} bytes, needs at least 122")
 
     def word(offset: int) -> int:
         return int.from_bytes(data[offset - 1: offset + 1], "little")

@@ -37,6 +37,7 @@ import contextlib
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -139,6 +140,7 @@ class SickSession:
         self.baud = settings.connect_baud
         self._last_data = time.monotonic()
         self._streaming = False
+        self.progress: Callable[[], None] = lambda: None   # the supervisor's heartbeat
 
     # --- Session protocol ---------------------------------------------------------------
     def stats(self, channel: str) -> ChannelStats:
@@ -175,14 +177,18 @@ class SickSession:
         if not data:
             events = self.framer.flush() if self.framer.pending else []
             silence = self.settings.silence_scans * self.settings.output_period_s
-            if now - self._last_data > max(0.5, silence):
+            # a floor of 0.25 s keeps a host hiccup from passing for a dead scanner
+            if now - self._last_data > max(0.25, silence):
                 self.counters.timeouts += 1
                 raise DeviceTimeout(f"{self.port.url}: no scan for {now - self._last_data:.1f} s")
         else:
             events = self.framer.feed(data)
             self._last_data = now
         self.port.set_wake_threshold(min(255, self.framer.bytes_needed()))
-        return self._scans(events, receive_ns)
+        # each telegram's last byte arrived before the bytes that followed it in this read
+        byte_ns = self.settings.bits_per_byte * 1e9 / self.baud
+        ends = [receive_ns - int(after * byte_ns) for after in self.framer.ends]
+        return self._scans(events, ends)
 
     # --- requests ------------------------------------------------------------------------
     def _transact(self, wire: bytes, reply_code: int, timeout: float) -> Telegram:
@@ -207,10 +213,16 @@ class SickSession:
                     break
                 data, _ = self._read(min(0.05, s.ack_timeout_s + timeout - elapsed))
                 if not data:
-                    continue
-                heard = True
+                    if not self.framer.pending:
+                        continue
+                    # the scanner leaves at most 14 ms between bytes: a frame still
+                    # incomplete after this silence is truncated; what follows it may not be
+                    events = self.framer.flush()
+                else:
+                    heard = True
+                    events = self.framer.feed(data)
                 nak = False
-                for event in self.framer.feed(data):
+                for event in events:
                     if isinstance(event, AckByte):
                         nak = nak or not event.ok
                     elif event.command == reply_code:
@@ -226,6 +238,7 @@ class SickSession:
                             f"at {self.baud} baud")
 
     def _read(self, timeout: float) -> tuple[bytes, int]:
+        self.progress()   # start-up can take a minute (boot, 7 s config writes): still alive
         saved = self.port.read_timeout_s
         self.port.read_timeout_s = timeout
         try:
@@ -327,7 +340,10 @@ class SickSession:
         if s.variant == "lms":
             reply = self._transact(p.variant_request(s.angle_deg, s.resolution_cdeg, s.address),
                                    0xBB, s.mode_timeout_s)
-            ok, angle, resolution = p.decode_variant_reply(reply.data)
+            try:
+                ok, angle, resolution = p.decode_variant_reply(reply.data)
+            except ValueError as exc:
+                raise ProtocolError(f"malformed variant reply: {exc}") from exc
             if not ok or (angle, resolution) != (s.angle_deg, s.resolution_cdeg):
                 raise ProtocolError(f"variant {s.angle_deg}/{s.resolution_cdeg / 100} refused")
         self._read_back()
@@ -346,17 +362,29 @@ class SickSession:
             self._mode(p.CONTINUOUS)
             self._streaming = True
 
+    def _optional(self, command: int, reply_code: int) -> Telegram | None:
+        """A request the PLS may not support (sicktoolbox's PLS driver skips 3A and 74):
+        refused or unanswered on a PLS is None; on an LMS it is an error."""
+        try:
+            return self._transact(p.simple_request(command, self.settings.address), reply_code,
+                                  self.settings.reply_timeout_s)
+        except (ProtocolError, DeviceTimeout):
+            if self.settings.variant == "pls":
+                return None
+            raise
+
     def _read_back(self) -> None:
         s = self.settings
-        self.device_type = p.decode_text(self._transact(
-            p.simple_request(p.DEVICE_TYPE, s.address), 0xBA, s.reply_timeout_s).data)
-        self.status = p.decode_status(self._transact(
-            p.simple_request(p.STATUS, s.address), 0xB1, s.reply_timeout_s).data)
         try:
-            self.config = p.decode_config(self._transact(
-                p.simple_request(p.READ_CONFIG, s.address), 0xF4, s.reply_timeout_s).data)
-        except ProtocolError:
-            self.config = None   # the PLS may not know 0x74: the status has the unit
+            kind = self._optional(p.DEVICE_TYPE, 0xBA)
+            if kind is not None:
+                self.device_type = p.decode_text(kind.data)
+            self.status = p.decode_status(self._transact(
+                p.simple_request(p.STATUS, s.address), 0xB1, s.reply_timeout_s).data)
+            config = self._optional(p.READ_CONFIG, 0xF4)
+            self.config = None if config is None else p.decode_config(config.data)
+        except ValueError as exc:   # a reply of the right code with the wrong shape
+            raise ProtocolError(f"malformed reply: {exc}") from exc
         code = self.config.measuring_mode if self.config else self.status.measuring_mode
         self.mode = p.MEASURING_MODES.get(code, p.MEASURING_MODES[0])
 
@@ -376,12 +404,15 @@ class SickSession:
     def _poll_request(self) -> list[Measurement]:
         reply = self._transact(p.scan_request(self.settings.address), p.SCAN,
                                self.settings.reply_timeout_s)
-        return self._scans([reply], time.monotonic_ns())
+        return self._scans([reply], [time.monotonic_ns()])
 
-    def _scans(self, events: list, receive_ns: int) -> list[Measurement]:
+    def _scans(self, events: list, receive_times: list[int]) -> list[Measurement]:
+        """Scan measurements from ``events``; ``receive_times`` holds one time per
+        telegram among them (when its last byte arrived)."""
         out = []
-        for event in events:
-            if not isinstance(event, Telegram) or event.command != p.SCAN:
+        telegrams = [e for e in events if isinstance(e, Telegram)]
+        for event, receive_ns in zip(telegrams, receive_times, strict=False):
+            if event.command != p.SCAN:
                 continue
             try:
                 scan = p.decode_scan(event.data)

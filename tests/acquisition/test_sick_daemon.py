@@ -69,5 +69,6 @@ def test_a_stalled_scanner_is_reinitialised_and_lost_scans_reported(lidar_daemon
     wait_for(lambda: device.state == "STREAMING" and device.published > published + 20, 20,
              "streaming again")
     snap = device.snapshot()
-    assert snap["missed"] >= 30            # 0.6 s and more at 75 Hz: counted, not hidden
+    # 0.6 s of stall and the re-initialisation at 75 Hz: counted, not hidden, and small
+    assert 30 <= snap["missed"] <= 200
     assert snap["reconnects"] == 1

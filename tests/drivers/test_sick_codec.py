@@ -182,6 +182,33 @@ def test_resync_after_garbage_bad_crc_and_truncation_in_random_splits():
         assert framer.stats.bad_crc > 0
 
 
+def test_one_corrupted_scan_is_one_bad_frame_and_no_fake_acks():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        values = rng.integers(0, 0x1FFF, 361).astype(np.uint16)
+        wire = bytearray(reply(p.SCAN, p.encode_scan(values, 0.001)))
+        wire[-1] ^= 0xFF
+        good = reply(p.REPLY_OF[p.MODE], b"\x00")
+        framer = Framer(Role.HOST)
+        events = framer.feed(bytes(wire) + good)
+        assert [e for e in events if isinstance(e, Telegram)] == [Telegram(0x80, 0xA0, b"\x00",
+                                                                           0x10)]
+        assert not [e for e in events if isinstance(e, AckByte)]
+        assert framer.stats.bad_crc == 1 and framer.stats.bad_header == 0
+
+
+def test_ends_say_how_many_bytes_followed_each_telegram():
+    a, b = reply(p.REPLY_OF[p.MODE], b"\x00"), reply(p.REPLY_OF[p.ERRORS], b"")
+    framer = Framer(Role.HOST)
+    events = framer.feed(a + b + b"\x06\x02\x80")
+    assert len(events) == 3 and framer.ends == [len(b) + 3, 3]
+
+
+# Not testable: the F7 "config accepted, cm" reply of sick-lms2xx.md (41 bytes, CRC D2 F2)
+# is given without its bytes, and neither address 0x80/0x81 nor status 0x10/0x00 with the
+# manual's example block reproduces that CRC.
+
+
 def test_device_side_framer_reads_requests():
     framer = Framer(Role.DEVICE)
     events = framer.feed(H("FF 00") + p.baud_request(500000) + p.scan_request())

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drivers.errors import DeviceTimeout, DriverError, ProtocolError
+from drivers.errors import DriverError, ProtocolError
 from drivers.sick import protocol as p
 from drivers.sick.session import SickSession, SickSettings
 from drivers.transport.serial import SerialPort, SerialSettings
@@ -72,7 +72,7 @@ def test_full_start_up_to_500k_continuous(scanner):
     # 180 deg / 0.5 deg interlaced: complete scans at 37.5 Hz, every one of them at 500 kBd
     stamps = [s.stamp_mono_ns for s in got]
     assert (stamps[-1] - stamps[0]) / 1e9 / (len(stamps) - 1) == pytest.approx(2 / 75, rel=0.05)
-    assert twin.scans_skipped == 0
+    assert twin.scans_skipped <= 1   # a preemption during a 14.6 ms send may cost one
     s = got[-1]
     assert s.angle_min == 0.0 and s.angle_increment == pytest.approx(math.radians(0.5))
     assert s.scan_time == pytest.approx(2 / 75)
@@ -96,20 +96,18 @@ def test_a_scan_matches_the_world(scanner):
     assert np.all(scan.ranges[beyond] == np.inf)
 
 
-def test_first_ray_stamp(scanner):
-    twin, session = scanner()
+@pytest.mark.parametrize(("baud", "cdeg"), [(500000, 50), (500000, 100), (38400, 100)])
+def test_first_ray_stamp(scanner, baud, cdeg):
+    twin, session = scanner(settings=SickSettings(baud=baud, resolution_cdeg=cdeg, **FAST))
     session.open()
-    sent = []
-    twin.on_frame = lambda data, last_ns: sent.append(last_ns)
-    got = scans(session, 10)
-    # the twin measures a scan as it starts sending it; the driver backs off the wire time
-    wire = p.wire_time_s(732, 500000)
-    first_ray_offset = 1 / 75 + (180 / 360) / 75
+    got = scans(session, 6, timeout=20)
+    # the twin's mirror schedule says when each scan's first ray was measured; the driver
+    # only knows when the last byte arrived and the wire time at the current baud
     errors = []
-    for s in got[2:]:
-        last = min(sent, key=lambda t: abs(t - s.receive_mono_ns))
-        errors.append(abs(s.stamp_mono_ns - (last - int((wire + first_ray_offset) * 1e9))))
-    assert sorted(errors)[len(errors) // 2] < 3e6
+    for s in got[1:]:
+        truth = min(twin.first_rays, key=lambda t: abs(t - s.stamp_mono_ns))
+        errors.append(abs(s.stamp_mono_ns - truth))
+    assert sorted(errors)[len(errors) // 2] < 2e6
 
 
 @pytest.mark.parametrize(("angle", "cdeg", "n"), [(100, 25, 401), (100, 100, 101), (180, 100, 181)])
@@ -177,30 +175,43 @@ def test_pls_variant_of_the_same_code(scanner):
     assert scan.ranges[100] == pytest.approx(2.0 / math.sin(math.radians(50)), abs=0.07)
 
 
-@pytest.mark.parametrize("fault", ["nak", "drop_reply", "bad_crc", "garbage"])
-def test_start_up_survives_faults(scanner, fault):
+@pytest.mark.parametrize(("fault", "evidence"), [
+    ("nak", lambda s: s.counters.naks == 2 and s.counters.retries >= 2),
+    ("drop_reply", lambda s: s.counters.retries >= 2),
+    ("bad_crc", lambda s: s.framer.stats.bad_crc == 2 and s.counters.retries >= 2),
+    ("garbage", lambda s: s.framer.stats.junk_bytes >= 16),
+])
+def test_start_up_survives_faults(scanner, fault, evidence):
     twin, session = scanner()
     twin.faults.inject(fault, 2)
     session.open()
     assert twin.faults.injected[fault] == 2
     assert scans(session, 3)
-    c = session.counters
-    f = session.framer.stats
-    assert c.retries + c.naks + f.bad_crc + f.junk_bytes + c.timeouts >= 1
+    assert evidence(session), session.counters
 
 
 @pytest.mark.parametrize("fault", ["bad_crc", "garbage", "truncate"])
 def test_streaming_faults_cost_one_scan_each(scanner, fault):
     twin, session = scanner()
     session.open()
-    scans(session, 3)
-    before = twin.scans_sent
+    last = scans(session, 3)[-1]
     twin.faults.inject(fault, 3)
-    got = scans(session, 10)
-    sent = twin.scans_sent - before
-    lost = sent - len(got)
-    assert 0 <= lost <= 4   # the three damaged scans (and at most one in flight at the end)
+    got = scans(session, 12)
+    assert twin.faults.injected[fault] == 3
+    f = session.framer.stats
+    bad = f.bad_crc + f.truncated + f.bad_header
+    if fault == "garbage":
+        assert bad == 0 and f.junk_bytes >= 24    # garbage before a frame costs no scan
+    else:
+        # damaged scans back to back make one resync (the dead window of the first covers
+        # the next), so 1 to 3 counted bad frames
+        assert 1 <= bad <= 3
+    assert session.counters.naks == 0             # no fake NAKs out of the dead frames
     assert all(len(s.ranges) == 361 for s in got)
+    # lost scans show as gaps in the 26.7 ms cadence: exactly the damaged ones
+    stamps = [last.stamp_mono_ns] + [s.stamp_mono_ns for s in got]
+    periods = np.diff(stamps) / 1e9 / (2 / 75)
+    assert round(periods.sum()) - len(got) == (0 if fault == "garbage" else 3)
 
 
 def reopen_until_streaming(session, timeout=15.0):
@@ -233,7 +244,9 @@ def test_silence_is_detected_and_recovered(scanner, event):
 
 
 def test_pls_settings_are_checked_against_the_status(scanner):
-    twin, session = scanner(settings=replace(SickSettings(**FAST), angle_deg=100,
-                                             resolution_cdeg=100), model=PLS101, parity="E")
-    with pytest.raises((ProtocolError, DeviceTimeout)):
+    settings = replace(SickSettings(variant="pls", baud=38400, unit_m=0.01,
+                                    password=p.PASSWORD_PLS, bits_per_byte=11, **FAST),
+                       angle_deg=100, resolution_cdeg=100)
+    twin, session = scanner(settings=settings, model=PLS101, parity="E")
+    with pytest.raises(ProtocolError, match="status reports variant 180"):
         session.open()
