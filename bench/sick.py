@@ -86,6 +86,19 @@ boot_timeout_s = 10.0
 """
 
 
+def wait_streaming(config: str, timeout: float = 60.0) -> None:
+    """Poll `percept status` until the scanner streams (start-up: probe, baud, variant)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = percept("status", "--config", config, "--json", stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL)
+        out, _ = status.communicate(timeout=20)
+        if status.returncode == 0 and json.loads(out)["devices"][0]["state"] == "STREAMING":
+            time.sleep(1.0)   # past the first second of rate estimation
+            return
+    raise TimeoutError("the scanner never streamed")
+
+
 def daemon_cpu() -> dict:
     tmp = tempfile.mkdtemp(prefix="percept-sick-")
     with open(f"{tmp}/sim.toml", "w") as handle:
@@ -103,7 +116,10 @@ def daemon_cpu() -> dict:
                 handle.write(text if devices else text.split("[[device]]")[0])
             daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
             try:
-                time.sleep(4.0)   # start-up: probe, baud change, variant, streaming
+                if devices:
+                    wait_streaming(config)
+                else:
+                    time.sleep(2.0)   # the idle daemon: let it settle
                 cpu0, t0 = cpu_seconds(daemon.pid), time.monotonic()
                 time.sleep(WINDOW_S)
                 results[label] = (cpu_seconds(daemon.pid) - cpu0) / (time.monotonic() - t0)

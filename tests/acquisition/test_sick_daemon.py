@@ -72,3 +72,29 @@ def test_a_stalled_scanner_is_reinitialised_and_lost_scans_reported(lidar_daemon
     # 0.6 s of stall and the re-initialisation at 75 Hz: counted, not hidden, and small
     assert 30 <= snap["missed"] <= 200
     assert snap["reconnects"] == 1
+
+
+def test_a_long_start_up_keeps_the_watchdog_fed(tmp_path):
+    """A booting scanner keeps start-up busy for seconds: the supervisor still checks in."""
+    config = parse({
+        "bus": {"prefix": f"w{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+        "sim": {"link_dir": str(tmp_path)},
+        "device": [{"name": "lidar", "kind": "sick_lms", "twin": True, "twin_boot_s": 4.5,
+                    "boot_timeout_s": 20.0}],
+    }, "inline")
+    daemon = Daemon(config)
+    daemon.start()
+    try:
+        device = daemon.devices["lidar"]
+        unhealthy = []
+
+        def streaming_and_always_healthy():
+            if not daemon.healthy():
+                unhealthy.append(device.state)
+            return device.state == "STREAMING"
+
+        wait_for(streaming_and_always_healthy, 30, "the scanner to finish booting")
+        assert unhealthy == []
+        assert daemon.supervisors[0].attempts == 1   # one long open, not a retry loop
+    finally:
+        daemon.shutdown()
