@@ -145,11 +145,36 @@ class DeviceConfig:
 
 
 @dataclass(frozen=True)
+class WorkerConfig:
+    """One ``[[worker]]``: an instance ``name`` of worker ``kind`` reading ``inputs``."""
+
+    name: str
+    kind: str
+    inputs: tuple[str, ...]
+    queue: int
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+
+WORKER_KEYS = (
+    Key("name", (str,), schema.REQUIRED, "worker instance name; a Zenoh key chunk", _key_safe),
+    Key("kind", (str,), schema.REQUIRED, "worker kind (see percept worker --help)"),
+    Key("inputs", (list,), [], "key expressions it subscribes (default: the kind's own)",
+        schema.list_of(str)),
+    Key("queue", (int,), 64, "input queue length; when full the oldest input is dropped",
+        schema.in_range(1, 100000)),
+)
+
+
+@dataclass(frozen=True)
 class Config:
     path: str
     bus: BusConfig
     sim: SimConfig
     devices: tuple[DeviceConfig, ...]
+    workers: tuple[WorkerConfig, ...] = ()
+
+    def device(self, name: str) -> DeviceConfig | None:
+        return next((d for d in self.devices if d.name == name), None)
 
 
 def _table(path: str, data: Mapping[str, Any], name: str) -> Mapping[str, Any]:
@@ -164,8 +189,9 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
     from acquisition.registry import kind_keys, kind_names, validate_devices
 
     for top in data:
-        if top not in ("bus", "sim", "device"):
-            raise ConfigError(path, "unknown top-level table (known: bus, sim, device)", key=top)
+        if top not in ("bus", "sim", "device", "worker"):
+            raise ConfigError(path, "unknown top-level table (known: bus, sim, device, worker)",
+                              key=top)
     try:
         bus_values = schema.apply(BUS_KEYS, _table(path, data, "bus"))
     except SchemaError as exc:
@@ -230,9 +256,37 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
             stale_timeout_s=values["stale_timeout_s"], reopen_after_s=values["reopen_after_s"],
             reconnect_min_s=values["reconnect_min_s"], reconnect_max_s=values["reconnect_max_s"],
             faults=faults, params=params))
-    config = Config(path, bus, sim, tuple(devices))
+    config = Config(path, bus, sim, tuple(devices), _workers(data, path))
     validate_devices(config)
     return config
+
+
+def _workers(data: Mapping[str, Any], path: str) -> tuple[WorkerConfig, ...]:
+    from processing.registry import worker_keys, worker_kinds
+
+    raw = data.get("worker", [])
+    if not isinstance(raw, list):
+        raise ConfigError(path, "use [[worker]] (an array of tables)", key="worker")
+    workers: list[WorkerConfig] = []
+    for index, table in enumerate(raw):
+        label = str(table.get("name", f"#{index + 1}")) if isinstance(table, dict) else None
+        if not isinstance(table, dict):
+            raise ConfigError(path, "each [[worker]] must be a table", device=f"#{index + 1}")
+        kind = table.get("kind")
+        if not isinstance(kind, str) or kind not in worker_kinds():
+            raise ConfigError(path, f"unknown worker kind {kind!r} (known: "
+                              f"{', '.join(worker_kinds())})", device=label, key="kind")
+        try:
+            values = schema.apply(WORKER_KEYS + worker_keys(kind), table)
+        except SchemaError as exc:
+            raise ConfigError(path, str(exc), device=label, key=exc.key) from exc
+        if any(w.name == values["name"] for w in workers):
+            raise ConfigError(path, "duplicate worker name", device=values["name"], key="name")
+        common = {k.name for k in WORKER_KEYS}
+        workers.append(WorkerConfig(values["name"], kind, tuple(values["inputs"]),
+                                    values["queue"],
+                                    {k: v for k, v in values.items() if k not in common}))
+    return tuple(workers)
 
 
 def load(path: str) -> Config:

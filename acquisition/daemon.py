@@ -10,6 +10,7 @@ device, and at once when a device changes state.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from typing import Any
@@ -69,6 +70,7 @@ class Daemon:
         self._subscribers: list[Any] = []
         self._queryables: list[JsonQueryable] = []
         self._diag_thread: threading.Thread | None = None
+        self._truth_thread: threading.Thread | None = None
         self._ready_sent = False
         self.started_at = time.monotonic()
 
@@ -107,6 +109,10 @@ class Daemon:
         self._diag_thread = threading.Thread(target=self._diagnostics_loop, name="diagnostics",
                                              daemon=True)
         self._diag_thread.start()
+        if self.twins.handles:
+            self._truth_thread = threading.Thread(target=self._ground_truth_loop,
+                                                  name="ground-truth", daemon=True)
+            self._truth_thread.start()
         log.info("started %d devices on %d links; bus %s listen %s", len(self.devices),
                  len(self.supervisors), prefix, ", ".join(self.config.bus.listen))
 
@@ -162,6 +168,37 @@ class Daemon:
                 if next_tick < now:
                     next_tick = now + 1.0
 
+    def _ground_truth_loop(self) -> None:
+        """With twins running, the simulated robot's true pose at 20 Hz on
+        ``<prefix>/sim/ground_truth/odom`` (nav_msgs/msg/Odometry, frame ``map``): what
+        workers use as the robot pose in simulation, and what tests compare against."""
+        from acquisition.bus import StreamPublisher
+
+        assert self.session is not None
+        publisher = StreamPublisher(self.session, f"{self.config.bus.prefix}/sim/ground_truth/odom",
+                                    messages.ODOMETRY)
+        world, clock = self.twins.world, self.twins.clock
+        previous = None
+        try:
+            while not self.stop_event.wait(0.05):
+                now_ns = time.monotonic_ns()
+                t = clock.world_time(now_ns)
+                pose = world.robot_pose(t)
+                v = omega = 0.0
+                if previous is not None:
+                    dt = t - previous[0]
+                    if dt > 0:
+                        v = math.hypot(pose.x - previous[1].x, pose.y - previous[1].y) / dt
+                        dyaw = math.remainder(pose.yaw - previous[1].yaw, math.tau)
+                        omega = dyaw / dt
+                previous = (t, pose)
+                publisher.publish(messages.odometry(self.clock.to_wall_ns(now_ns), "map",
+                                                    "base_link", pose.x, pose.y, pose.yaw,
+                                                    [[0.0] * 3] * 3, v, omega),
+                                  self.clock.to_wall_ns(now_ns))
+        finally:
+            publisher.close()
+
     def run(self, duration_s: float | None = None) -> None:
         """Turn the main loop until stopped, reload requested or ``duration_s`` passed."""
         deadline = None if duration_s is None else time.monotonic() + duration_s
@@ -193,6 +230,8 @@ class Daemon:
             supervisor.join(timeout=3.0)
         if self._diag_thread is not None:
             self._diag_thread.join(timeout=2.0)
+        if self._truth_thread is not None:
+            self._truth_thread.join(timeout=2.0)
         for queryable in self._queryables:
             queryable.close()
         for subscriber in self._subscribers:

@@ -15,6 +15,47 @@ from rosbags.typesys import Stores, get_typestore
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
+# percept's own types, for results no standard ROS message carries. Registered like any
+# .msg file, so rosbags (and ROS, given these definitions) decode them.
+CUSTOM_TYPES = {
+    "percept_msgs/msg/ObstacleAhead": """
+std_msgs/Header header
+bool found
+float32 distance
+float32 time_to_collision
+float32 speed
+float32 x
+float32 y
+float32 corridor_half_width
+""",
+    "percept_msgs/msg/WallSegment": """
+float32 x1
+float32 y1
+float32 x2
+float32 y2
+float32 alpha
+float32 r
+float32 rms_error
+uint32 points
+""",
+    "percept_msgs/msg/WallSegments": """
+std_msgs/Header header
+percept_msgs/WallSegment[] segments
+""",
+}
+
+
+def _register_custom_types() -> None:
+    from rosbags.typesys import get_types_from_msg
+
+    types: dict = {}
+    for name, text in CUSTOM_TYPES.items():
+        types.update(get_types_from_msg(text, name))
+    TYPESTORE.register(types)
+
+
+_register_custom_types()
+
 RANGE = "sensor_msgs/msg/Range"
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
@@ -29,6 +70,12 @@ DiagnosticArray = _T[DIAGNOSTIC_ARRAY]
 DiagnosticStatus = _T["diagnostic_msgs/msg/DiagnosticStatus"]
 KeyValue = _T["diagnostic_msgs/msg/KeyValue"]
 Temperature = _T[TEMPERATURE]
+OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
+ODOMETRY = "nav_msgs/msg/Odometry"
+POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+OBSTACLE_AHEAD = "percept_msgs/msg/ObstacleAhead"
+WALL_SEGMENTS = "percept_msgs/msg/WallSegments"
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3
 
@@ -84,3 +131,73 @@ def to_plain(message: Any) -> Any:
     if isinstance(message, np.generic):
         return message.item()
     return message
+
+
+# --- builders for the standard types workers publish ---------------------------------
+def quaternion_from_yaw(yaw: float) -> Any:
+    import math
+
+    return _T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                               w=math.cos(yaw / 2))
+
+
+def yaw_from_quaternion(q: Any) -> float:
+    import math
+
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def pose_2d(x: float, y: float, yaw: float) -> Any:
+    return _T["geometry_msgs/msg/Pose"](position=_T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                        orientation=quaternion_from_yaw(yaw))
+
+
+def covariance_6x6(cov3: Any) -> Any:
+    """A 3x3 (x, y, yaw) covariance in ROS's row-major 6x6 (x y z roll pitch yaw) layout."""
+    import numpy as np
+
+    full = np.zeros((6, 6))
+    index = [0, 1, 5]
+    full[np.ix_(index, index)] = np.asarray(cov3, dtype=float)
+    return full.reshape(-1)
+
+
+def odometry(stamp_ns: int, frame_id: str, child_frame_id: str, x: float, y: float, yaw: float,
+             cov3: Any, v: float = 0.0, omega: float = 0.0) -> Any:
+    import numpy as np
+
+    twist = _T["geometry_msgs/msg/Twist"](
+        linear=_T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
+        angular=_T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=omega))
+    return _T[ODOMETRY](
+        header=header(stamp_ns, frame_id), child_frame_id=child_frame_id,
+        pose=_T["geometry_msgs/msg/PoseWithCovariance"](pose=pose_2d(x, y, yaw),
+                                                        covariance=covariance_6x6(cov3)),
+        twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist,
+                                                          covariance=np.zeros(36)))
+
+
+def point_cloud_xy(stamp_ns: int, frame_id: str, points: Any) -> Any:
+    """PointCloud2 with float32 x, y, z (z = 0) per point, little-endian, unorganised."""
+    import numpy as np
+
+    pts = np.zeros((len(points), 3), dtype="<f4")
+    if len(points):
+        pts[:, :2] = np.asarray(points, dtype=float)[:, :2]
+    field = _T["sensor_msgs/msg/PointField"]
+    fields = [field(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
+    return _T[POINT_CLOUD2](header=header(stamp_ns, frame_id), height=1, width=len(pts),
+                            fields=fields, is_bigendian=False, point_step=12,
+                            row_step=12 * len(pts), data=pts.reshape(-1).view(np.uint8),
+                            is_dense=True)
+
+
+def occupancy_grid(stamp_ns: int, frame_id: str, resolution: float, width: int, height: int,
+                   origin_x: float, origin_y: float, data: Any) -> Any:
+    import numpy as np
+
+    info = _T["nav_msgs/msg/MapMetaData"](
+        map_load_time=header(stamp_ns, "").stamp, resolution=resolution, width=width,
+        height=height, origin=pose_2d(origin_x, origin_y, 0.0))
+    return _T[OCCUPANCY_GRID](header=header(stamp_ns, frame_id), info=info,
+                              data=np.asarray(data, dtype=np.int8).reshape(-1))

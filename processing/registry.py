@@ -1,0 +1,30 @@
+"""Worker kinds: name -> class, imported on first use (like the device registry)."""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from acquisition.schema import Key
+    from processing.worker import Worker
+
+WORKER_KINDS: dict[str, str] = {
+    "range_filter": "processing.workers.range_filter:RangeFilterWorker",
+    "sonar_map": "processing.workers.sonar_map:SonarMapWorker",
+    "laser": "processing.workers.laser:LaserWorker",
+    "odometry": "processing.workers.odometry:OdometryWorker",
+}
+
+
+def worker_kinds() -> list[str]:
+    return sorted(WORKER_KINDS)
+
+
+def worker_class(kind: str) -> type[Worker]:
+    module, _, attr = WORKER_KINDS[kind].partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def worker_keys(kind: str) -> tuple[Key, ...]:
+    return worker_class(kind).keys

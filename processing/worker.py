@@ -1,0 +1,131 @@
+"""The common loop of every worker: subscribe, queue, compute, publish.
+
+A worker is a Zenoh client of the daemon's router. Samples are queued by the Zenoh callback
+(which never blocks) into a bounded queue that drops the oldest sample when full and counts
+it; one thread decodes and computes. Outputs go to ``<prefix>/processing/<name>/<stream>``
+with the daemon's conventions: CDR, ``application/cdr;<type>`` encoding, the 33-byte
+attachment with a per-stream sequence number and the acquisition time of the input the
+output was computed from. ``<prefix>/processing/<name>/status`` answers with counters.
+Under systemd it sends READY=1, and WATCHDOG=1 while its loop turns.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from typing import Any
+
+from acquisition import attachment, messages
+from acquisition.bus import JsonQueryable, StreamPublisher, open_session
+from acquisition.config import Config, WorkerConfig
+from acquisition.schema import Key
+from acquisition.sdnotify import Notifier
+
+log = logging.getLogger("percept.worker")
+
+
+class Worker:
+    """Base class: subclasses set ``kind``, ``keys``, ``default_inputs`` and ``handle``."""
+
+    kind = ""
+    keys: tuple[Key, ...] = ()
+    default_inputs: tuple[str, ...] = ()   # with "{prefix}" substituted
+
+    def __init__(self, config: Config, spec: WorkerConfig) -> None:
+        self.config = config
+        self.spec = spec
+        self.params = dict(spec.params)
+        self.prefix = config.bus.prefix
+        self.base_key = f"{self.prefix}/processing/{spec.name}"
+        self.session: Any = None
+        self.publishers: dict[str, StreamPublisher] = {}
+        self.counters = {"received": 0, "processed": 0, "dropped": 0, "undecodable": 0,
+                         "errors": 0, "published": 0}
+        self.last_error = ""
+
+    # --- for subclasses -----------------------------------------------------------
+    def inputs(self) -> tuple[str, ...]:
+        chosen = self.spec.inputs or self.default_inputs
+        return tuple(k.format(prefix=self.prefix) for k in chosen)
+
+    def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        raise NotImplementedError
+
+    def publish(self, stream: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        publisher = self.publishers.get(stream)
+        if publisher is None:
+            publisher = StreamPublisher(self.session, f"{self.base_key}/{stream}", msgtype)
+            self.publishers[stream] = publisher
+        publisher.publish(message, stamp_ns)
+        self.counters["published"] += 1
+
+    def status(self) -> dict[str, Any]:
+        return {"name": self.spec.name, "kind": self.kind, "inputs": list(self.inputs()),
+                **self.counters, "last_error": self.last_error}
+
+    # --- the loop ----------------------------------------------------------------------
+    def run(self, stop: threading.Event, duration: float | None = None,
+            session: Any = None) -> int:
+        notifier = Notifier()
+        inbox: collections.deque[Any] = collections.deque(maxlen=self.spec.queue)
+        ready = threading.Condition()
+
+        def enqueue(sample: Any) -> None:   # on Zenoh's thread: never block
+            with ready:
+                if len(inbox) == inbox.maxlen:
+                    self.counters["dropped"] += 1
+                inbox.append(sample)
+                self.counters["received"] += 1
+                ready.notify()
+
+        own = session is None
+        self.session = session or open_session(self.config.bus, as_tool=True, wait_s=None,
+                                               stop=stop)
+        subscribers = [self.session.declare_subscriber(k, enqueue) for k in self.inputs()]
+        status = JsonQueryable(self.session, f"{self.base_key}/status", self.status)
+        notifier.ready(f"{self.spec.name}: subscribed")
+        log.info("%s (%s): subscribed to %s", self.spec.name, self.kind,
+                 ", ".join(self.inputs()))
+        deadline = None if duration is None else time.monotonic() + duration
+        try:
+            while not stop.is_set():
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+                notifier.watchdog()
+                with ready:
+                    if not inbox:
+                        ready.wait(0.5)
+                    sample = inbox.popleft() if inbox else None
+                if sample is not None:
+                    self._process(sample)
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            status.close()
+            for publisher in self.publishers.values():
+                publisher.close()
+            if own:
+                self.session.close()
+        return 0
+
+    def _process(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        msgtype = messages.msgtype_of(sample.encoding)
+        try:
+            if msgtype is None:
+                raise ValueError(f"not a CDR sample with a known type: {sample.encoding}")
+            message = messages.deserialize(sample.payload.to_bytes(), msgtype)
+            stamp = (attachment.decode(sample.attachment.to_bytes()).time_ns
+                     if sample.attachment is not None else time.time_ns())
+        except Exception:  # noqa: BLE001 - untrusted input: count it, skip it
+            self.counters["undecodable"] += 1
+            return
+        try:
+            self.handle(key, msgtype, message, stamp)
+            self.counters["processed"] += 1
+        except Exception as exc:  # noqa: BLE001 - one bad input must not stop the worker
+            self.counters["errors"] += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            log.exception("%s: while handling %s", self.spec.name, key)

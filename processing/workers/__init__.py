@@ -1,0 +1,1 @@
+"""Workers: each runs one algorithm of ``processing`` on the bus."""

@@ -1,0 +1,43 @@
+"""``range_filter``: reject erroneous ranges, republish the accepted ones median-smoothed.
+
+Input ``sensor_msgs/msg/Range`` (default ``<prefix>/*/*/range``); output on
+``<prefix>/processing/<name>/<device>/range``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.schema import Key
+from processing.range_filter import RangeFilter
+from processing.worker import Worker
+
+
+class RangeFilterWorker(Worker):
+    kind = "range_filter"
+    default_inputs = ("{prefix}/*/*/range",)
+    keys = (Key("window", (int,), 5, "median window (odd)", schema.in_range(3, 99)),
+            Key("tolerance_m", (float,), 0.10, "outlier tolerance [m]"),
+            Key("tolerance_rel", (float,), 0.10, "outlier tolerance, fraction of the median"))
+
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        self.filters: dict[str, RangeFilter] = {}
+        self.verdicts: dict[str, int] = {}
+
+    def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        if msgtype != messages.RANGE:
+            return
+        device = key.split("/")[-2]
+        f = self.filters.setdefault(device, RangeFilter(
+            self.params["window"], self.params["tolerance_m"], self.params["tolerance_rel"]))
+        verdict = f.update(message.range, message.min_range, message.max_range)
+        self.verdicts[verdict.reason] = self.verdicts.get(verdict.reason, 0) + 1
+        if verdict.accepted:
+            self.publish(f"{device}/range", messages.RANGE,
+                         replace(message, range=verdict.median_m), stamp_ns)
+
+    def status(self) -> dict[str, Any]:
+        return {**super().status(), "verdicts": dict(self.verdicts)}
