@@ -95,8 +95,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     while True:
         daemon = Daemon(config, notifier)
         current[:] = [daemon]
+        children = None
         try:
             daemon.start()
+            if args.workers and config.workers:
+                from acquisition.worker_processes import WorkerProcesses
+
+                children = WorkerProcesses(config, args.config, args.listen)
+                children.start()
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             daemon.run(remaining)
         finally:
@@ -105,6 +111,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
             else:
                 notifier.stopping()
+            if children is not None:
+                children.stop()
             daemon.shutdown()
         if not reloading:
             return 0
@@ -323,6 +331,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the acquisition daemon")
     run.add_argument("--config", help="TOML config (default: the built-in simulated robot)")
     run.add_argument("--duration", type=float, help="stop after this many seconds")
+    run.add_argument("--workers", action="store_true",
+                     help="also run the config's [[worker]]s, each in its own process")
     run.add_argument("--listen", metavar="ENDPOINT",
                      help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
     run.set_defaults(func=cmd_run)

@@ -1,0 +1,63 @@
+"""``odometry``: differential-drive dead reckoning from two wheel encoders.
+
+Input ``sensor_msgs/msg/JointState`` (default ``<prefix>/*/*/joint_state``, as the encoder
+drivers publish): positions [rad] of the joints named ``left_joint`` and ``right_joint``,
+in one message or two. Positions are turned back into encoder counts with
+``counts_per_rev`` (the encoder's steps per wheel revolution), so the calibration is in the
+counts-per-metre the chapter's calibration procedure estimates. Output
+``nav_msgs/msg/Odometry`` on ``<prefix>/processing/<name>/odom`` (frame ``odom``, child
+``base_link``) with the pose covariance grown with the distance travelled.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.schema import Key
+from processing.odometry import DiffDriveOdometry, WheelCalibration
+from processing.worker import Worker
+
+
+class OdometryWorker(Worker):
+    kind = "odometry"
+    default_inputs = ("{prefix}/*/*/joint_state",)
+    keys = (
+        Key("left_joint", (str,), "left_wheel", "JointState name of the left wheel"),
+        Key("right_joint", (str,), "right_wheel", "JointState name of the right wheel"),
+        Key("counts_per_rev", (int,), 4096, "encoder counts per wheel revolution",
+            schema.positive),
+        Key("counts_per_metre_left", (float,), 6520.0, "calibrated left counts per metre",
+            schema.positive),
+        Key("counts_per_metre_right", (float,), 6520.0, "calibrated right counts per metre",
+            schema.positive),
+        Key("wheel_base_m", (float,), 0.30, "calibrated wheel base [m]", schema.positive),
+        Key("k_wheel", (float,), 1e-4, "wheel travel variance per metre rolled [m]"),
+    )
+
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        q = self.params
+        self.odometry = DiffDriveOdometry(
+            WheelCalibration(q["counts_per_metre_left"], q["counts_per_metre_right"],
+                             q["wheel_base_m"]), q["k_wheel"], q["k_wheel"])
+        self.latest: dict[str, float] = {}
+        self.fresh: set[str] = set()
+
+    def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        if msgtype != messages.JOINT_STATE:
+            return
+        for name, position in zip(message.name, message.position, strict=False):
+            if name in (self.params["left_joint"], self.params["right_joint"]):
+                self.latest[name] = float(position)
+                self.fresh.add(name)
+        left, right = self.params["left_joint"], self.params["right_joint"]
+        if {left, right} <= self.fresh:
+            self.fresh.clear()
+            per_rad = self.params["counts_per_rev"] / (2 * math.pi)
+            state = self.odometry.update(round(self.latest[left] * per_rad),
+                                         round(self.latest[right] * per_rad), stamp_ns / 1e9)
+            self.publish("odom", messages.ODOMETRY, messages.odometry(
+                stamp_ns, "odom", "base_link", state.x, state.y, state.theta,
+                state.covariance, state.v, state.omega), stamp_ns)

@@ -1,0 +1,84 @@
+"""``sonar_map``: fuse every sonar's readings into an occupancy grid (chapter 8.2, 8.6.1).
+
+Inputs: ``sensor_msgs/msg/Range`` (default ``<prefix>/*/*/range``) and the robot pose on
+``pose_key`` (nav_msgs/Odometry). Each sonar's mounting pose comes from its ``[[device]]``
+``mount`` in the same config; its beam model (cone, limits, accuracy) from the Range
+message itself. Readings are filtered (REP 117 specials, range limits, median-window
+outliers, cross-talk) before they touch the map. Output ``nav_msgs/msg/OccupancyGrid`` on
+``<prefix>/processing/<name>/map`` (frame ``map``) every ``publish_period_s``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.schema import Key
+from processing.sonar_map import OccupancyGrid, SonarMapper, SonarModel
+from processing.worker import Worker
+from processing.workers.pose_source import PoseSource
+from sims.world import Pose2D
+
+GROUND_TRUTH = "{prefix}/sim/ground_truth/odom"
+
+
+class SonarMapWorker(Worker):
+    kind = "sonar_map"
+    default_inputs = ("{prefix}/*/*/range",)
+    keys = (
+        Key("pose_key", (str,), GROUND_TRUTH, "nav_msgs/Odometry stream of the robot pose"),
+        Key("resolution_m", (float,), 0.05, "cell size [m]", schema.positive),
+        Key("width_m", (float,), 20.0, "map width [m]", schema.positive),
+        Key("height_m", (float,), 20.0, "map height [m]", schema.positive),
+        Key("origin_x", (float,), -10.0, "world x of the map's corner [m]"),
+        Key("origin_y", (float,), -10.0, "world y of the map's corner [m]"),
+        Key("publish_period_s", (float,), 1.0, "time between published maps [s]",
+            schema.positive),
+    )
+
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        q = self.params
+        self.grid = OccupancyGrid(q["resolution_m"], q["width_m"], q["height_m"],
+                                  (q["origin_x"], q["origin_y"]))
+        self.mapper = SonarMapper(self.grid)
+        self.pose = PoseSource(q["pose_key"].format(prefix=self.prefix))
+        self.verdicts: dict[str, int] = {}
+        self._last_publish_ns = 0
+
+    def inputs(self) -> tuple[str, ...]:
+        return (*super().inputs(), self.pose.key)
+
+    def _mount(self, device: str) -> Pose2D | None:
+        config = self.config.device(device)
+        if config is None:
+            return None
+        x, y, yaw_deg = config.mount
+        return Pose2D.from_degrees(x, y, yaw_deg)
+
+    def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        if msgtype == messages.ODOMETRY:
+            self.pose.update(message, stamp_ns)
+            return
+        if msgtype != messages.RANGE or self.pose.pose is None:
+            return
+        mount = self._mount(key.split("/")[-2])
+        if mount is None:
+            self.verdicts["unknown_device"] = self.verdicts.get("unknown_device", 0) + 1
+            return
+        model = SonarModel.from_range_message(message.field_of_view, message.min_range,
+                                              message.max_range, message.variance)
+        verdict = self.mapper.add(key, stamp_ns / 1e9, self.pose.pose.compose(mount),
+                                  float(message.range), model)
+        self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
+        if stamp_ns - self._last_publish_ns >= self.params["publish_period_s"] * 1e9:
+            self._last_publish_ns = stamp_ns
+            g = self.grid
+            self.publish("map", messages.OCCUPANCY_GRID, messages.occupancy_grid(
+                stamp_ns, "map", g.resolution, g.cols, g.rows, g.origin[0], g.origin[1],
+                g.to_occupancy_grid_data()), stamp_ns)
+
+    def status(self) -> dict[str, Any]:
+        observed = int(self.grid.observed().sum())
+        return {**super().status(), "verdicts": dict(self.verdicts),
+                "observed_cells": observed, "have_pose": self.pose.pose is not None}
