@@ -138,7 +138,7 @@ class DiffDriveOdometry:
         for name, k in (("k_left", k_left), ("k_right", k_right)):
             if not (math.isfinite(k) and k >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {k}")
-        if not all(math.isfinite(v) for v in initial_pose) or len(initial_pose) != 3:
+        if len(initial_pose) != 3 or not all(math.isfinite(v) for v in initial_pose):
             raise ValueError(f"initial_pose must be three finite numbers, got {initial_pose}")
         p0 = np.zeros((3, 3)) if initial_covariance is None else np.array(
             initial_covariance, dtype=np.float64)

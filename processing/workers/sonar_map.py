@@ -14,7 +14,7 @@ from typing import Any
 
 from acquisition import messages, schema
 from acquisition.schema import Key
-from processing.sonar_map import OccupancyGrid, SonarMapper, SonarModel
+from processing.sonar_map import CrossTalkFilter, OccupancyGrid, SonarMapper, SonarModel
 from processing.worker import Worker
 from processing.workers.pose_source import PoseSource
 from sims.world import Pose2D
@@ -34,6 +34,8 @@ class SonarMapWorker(Worker):
         Key("origin_y", (float,), -10.0, "world y of the map's corner [m]"),
         Key("publish_period_s", (float,), 1.0, "time between published maps [s]",
             schema.positive),
+        Key("crosstalk_angle_deg", (float,), 60.0,
+            "sonars facing within this angle of each other can cross-talk"),
     )
 
     def __init__(self, *args: Any) -> None:
@@ -41,10 +43,23 @@ class SonarMapWorker(Worker):
         q = self.params
         self.grid = OccupancyGrid(q["resolution_m"], q["width_m"], q["height_m"],
                                   (q["origin_x"], q["origin_y"]))
-        self.mapper = SonarMapper(self.grid)
+        self.mapper = SonarMapper(self.grid, CrossTalkFilter(self._overlapping_pairs()))
         self.pose = PoseSource(q["pose_key"].format(prefix=self.prefix))
         self.verdicts: dict[str, int] = {}
         self._last_publish_ns = 0
+
+    def _overlapping_pairs(self) -> list[tuple[str, str]]:
+        """Sonars whose beams can hear each other's pings: mounts facing within
+        ``crosstalk_angle_deg`` of each other (a front and a rear sonar never cross-talk)."""
+        sonars = [d for d in self.config.devices if d.kind in ("maxbotix", "srf02")]
+        limit = self.params["crosstalk_angle_deg"]
+        pairs = []
+        for i, a in enumerate(sonars):
+            for b in sonars[i + 1:]:
+                difference = abs((a.mount[2] - b.mount[2] + 180.0) % 360.0 - 180.0)
+                if difference <= limit:
+                    pairs.append((a.name, b.name))
+        return pairs
 
     def inputs(self) -> tuple[str, ...]:
         return (*super().inputs(), self.pose.key)
@@ -68,7 +83,8 @@ class SonarMapWorker(Worker):
             return
         model = SonarModel.from_range_message(message.field_of_view, message.min_range,
                                               message.max_range, message.variance)
-        verdict = self.mapper.add(key, stamp_ns / 1e9, self.pose.pose.compose(mount),
+        verdict = self.mapper.add(key.split("/")[-2], stamp_ns / 1e9,
+                                  self.pose.pose.compose(mount),
                                   float(message.range), model)
         self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
         if stamp_ns - self._last_publish_ns >= self.params["publish_period_s"] * 1e9:

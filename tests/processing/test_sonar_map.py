@@ -126,32 +126,37 @@ def test_injected_erroneous_readings_are_rejected_and_leave_free_space_free(
 
     clean, _ = _run(readings)
     mapper = _mapper()
-    verdicts = [mapper.add(n, t, p, r, MODEL) for n, t, p, r in spiked]
+    grid = mapper.grid
     injected_ids = {id(rd) for rd in injected}
-    injected_verdicts = [v for rd, v in zip(spiked, verdicts, strict=True)
-                         if id(rd) in injected_ids]
+    spike_ids = {id(rd) for rd in spikes}
+    injected_verdicts: list[str] = []
+    spike_marks = 0
+    for rd in spiked:
+        if id(rd) not in injected_ids:
+            mapper.add(*rd, MODEL)
+            continue
+        before = grid.logodds.copy()
+        injected_verdicts.append(mapper.add(*rd, MODEL))
+        assert np.array_equal(grid.logodds, before)  # a rejected reading leaves no trace
+        if id(rd) in spike_ids:
+            # Control: mapped unfiltered, the spike would have marked the cell it points at.
+            _, _, pose, r = rd
+            scratch = OccupancyGrid(grid.resolution, grid.width_m, grid.height_m)
+            scratch.logodds[:] = before
+            scratch.update(pose, r, MODEL)
+            cell = grid.cell_of(*pose.transform_point(r, 0.0))
+            spike_marks += bool(scratch.logodds[cell] > before[cell] + 0.3)
     assert len(injected_verdicts) == len(injected)
     assert "mapped" not in injected_verdicts
     assert set(injected_verdicts) == {"outlier", "not_finite", "out_of_range"}
+    assert spike_marks == len(spikes)
 
+    # The spikes also do not upset the range filters enough to change the map noticeably.
+    assert (grid.logodds != clean.grid.logodds).mean() < 0.01
     open_space = clearance > 0.3
     occupied_clean = (clean.grid.probabilities() > 0.5) & open_space
-    occupied_spiked = (mapper.grid.probabilities() > 0.5) & open_space
+    occupied_spiked = (grid.probabilities() > 0.5) & open_space
     assert occupied_spiked.sum() <= occupied_clean.sum() + 2
-
-    spike_cells = tuple(np.array([mapper.grid.cell_of(*pose.transform_point(r, 0.0))
-                                  for _, _, pose, r in spikes]).T)
-    assert (mapper.grid.logodds[spike_cells] <= clean.grid.logodds[spike_cells] + 1e-3).all()
-    assert (mapper.grid.probabilities()[spike_cells] < 0.5).all()
-
-    # Control: the same readings fed unfiltered into a grid leave the spikes' marks.
-    raw = OccupancyGrid(0.05, 6.0, 4.0)
-    for _, _, pose, r in spiked:
-        raw.update(pose, r, MODEL)
-    print((raw.logodds[spike_cells] > clean.grid.logodds[spike_cells] + 0.1).mean())
-    print((raw.probabilities()[spike_cells]>0.5).mean())
-    print(((raw.probabilities() > 0.5) & open_space).sum(), occupied_clean.sum(), occupied_spiked.sum())
-    print(np.abs(mapper.grid.logodds-clean.grid.logodds).max(), (mapper.grid.logodds!=clean.grid.logodds).sum())
 
 
 def test_mapper_verdicts():
@@ -228,7 +233,9 @@ def test_single_update_geometry():
 
     assert at(1.0, 0.0) > 0.6                  # on the echo arc
     assert at(0.5, 0.0) < 0.4                  # free space before the echo
-    assert at(1.0, 0.2) > 0.6                  # arc spans the cone (15 deg ~ 0.27 m at 1 m)
+    # The arc spans the cone: 1 m at 10 deg off the axis (the cell centre is within 3.5 cm).
+    assert at(math.cos(math.radians(10.0)), math.sin(math.radians(10.0))) > 0.5
+    assert at(math.cos(math.radians(25.0)), math.sin(math.radians(25.0))) == 0.5
     assert at(0.5, 0.5) == 0.5                 # outside the cone
     assert at(-0.5, 0.0) == 0.5                # behind the sensor
     assert at(1.5, 0.0) == 0.5                 # beyond the echo

@@ -1,0 +1,185 @@
+"""Workers on a live bus, against the simulated world's ground truth."""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+
+import numpy as np
+import pytest
+
+from acquisition import messages
+from acquisition.bus import StreamPublisher, open_session
+from acquisition.config import parse
+from acquisition.daemon import Daemon
+from processing.runner import find_worker
+from processing.workers.laser import LaserWorker
+from processing.workers.odometry import OdometryWorker
+from processing.workers.sonar_map import SonarMapWorker
+from sims.world import default_world
+from tests.conftest import free_port, wait_for
+
+SONARS = [("front", [0.2, 0.0, 0.0]), ("left", [0.0, 0.15, 90.0]),
+          ("right", [0.0, -0.15, -90.0]), ("rear", [-0.2, 0.0, 180.0])]
+
+
+@pytest.fixture
+def robot(tmp_path):
+    config = parse({
+        "bus": {"prefix": f"p{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+        "sim": {"link_dir": str(tmp_path), "speed_m_s": 0.4},
+        "device": [*({"name": n, "kind": "maxbotix", "model": "HRLV", "twin": True,
+                      "mount": m} for n, m in SONARS),
+                   {"name": "lidar", "kind": "sick_lms", "twin": True, "twin_boot_s": 0.1,
+                    "mount": [0.1, 0.0, 0.0], "resolution_deg": 1.0}],
+        "worker": [{"name": "map", "kind": "sonar_map", "width_m": 8.0, "height_m": 6.0,
+                    "origin_x": -1.0, "origin_y": -1.0, "publish_period_s": 0.5},
+                   {"name": "laser", "kind": "laser"}],
+    }, "inline")
+    daemon = Daemon(config)
+    daemon.start()
+    stop = threading.Event()
+    workers = {spec.name: cls(config, spec) for spec, cls in
+               ((find_worker(config, "map"), SonarMapWorker),
+                (find_worker(config, "laser"), LaserWorker))}
+    threads = [threading.Thread(target=w.run, args=(stop,)) for w in workers.values()]
+    for t in threads:
+        t.start()
+    yield daemon, config, workers
+    stop.set()
+    for t in threads:
+        t.join(timeout=10)
+    daemon.shutdown()
+
+
+def test_the_sonar_map_matches_the_floor_plan(robot):
+    daemon, config, workers = robot
+    mapper = workers["map"]
+    wait_for(lambda: mapper.verdicts.get("mapped", 0) > 300, 60, "300 mapped readings")
+    grid = mapper.grid
+    world = default_world()
+    rows, cols = np.nonzero(grid.observed())
+    xs = grid.origin[0] + (cols + 0.5) * grid.resolution
+    ys = grid.origin[1] + (rows + 0.5) * grid.resolution
+    clearance = np.array([world.clearance(x, y) for x, y in zip(xs, ys, strict=True)])
+    p = grid.probabilities()[rows, cols]
+    inside = (xs > 0) & (xs < 6) & (ys > 0) & (ys < 4)
+    free = inside & (clearance > 0.3)
+    # within two cells of a wall: the pose comes from a 20 Hz stream while the robot drives
+    # at 0.4 m/s, so a reading's pose can be 2-3 cm off
+    near_wall = clearance < 2 * grid.resolution
+    assert free.sum() > 200 and near_wall.sum() > 20
+    info = f"verdicts {mapper.verdicts}"
+    assert np.mean(p[free] < 0.5) > 0.9, info           # open floor is free
+    assert np.mean(p[near_wall] > 0.5) > 0.6, info      # walls and boxes are occupied
+    far = inside & (clearance > 0.3)
+    assert np.mean(p[far] > 0.5) < 0.1, info
+    # the map is published, as a standard OccupancyGrid
+    with open_session(config.bus, as_tool=True, wait_s=20) as session:
+        got: queue.Queue = queue.Queue()
+        sub = session.declare_subscriber(f"{config.bus.prefix}/processing/map/map", got.put)
+        sample = got.get(timeout=10)
+        sub.undeclare()
+    grid_msg = messages.deserialize(sample.payload.to_bytes(), messages.OCCUPANCY_GRID)
+    assert (grid_msg.info.width, grid_msg.info.height) == (grid.cols, grid.rows)
+
+
+def test_laser_walls_and_obstacle_against_the_world(robot):
+    daemon, config, workers = robot
+    prefix = config.bus.prefix
+    world = default_world()
+    with open_session(config.bus, as_tool=True, wait_s=20) as session:
+        walls: queue.Queue = queue.Queue()
+        ahead: queue.Queue = queue.Queue()
+        subs = [session.declare_subscriber(f"{prefix}/processing/laser/lidar/walls", walls.put),
+                session.declare_subscriber(f"{prefix}/processing/laser/lidar/obstacle",
+                                           ahead.put)]
+        wall_msgs = [messages.deserialize(walls.get(timeout=30).payload.to_bytes(),
+                                          messages.WALL_SEGMENTS) for _ in range(5)]
+        obstacle = messages.deserialize(ahead.get(timeout=10).payload.to_bytes(),
+                                        messages.OBSTACLE_AHEAD)
+        for s in subs:
+            s.undeclare()
+    assert obstacle.speed == pytest.approx(0.4, abs=0.05) and obstacle.found
+    assert obstacle.time_to_collision == pytest.approx(obstacle.distance / obstacle.speed,
+                                                       rel=1e-3)
+    # every long wall segment, taken to the world with the (slowly moving) true pose,
+    # lies on a real wall: check the segment midpoint's clearance with a generous bound for
+    # the pose lag between scan and ground-truth sample
+    pose = daemon.twins.world.robot_pose(daemon.twins.clock.world_time())
+    long_segments = [s for m in wall_msgs[-1:] for s in m.segments
+                     if math.hypot(s.x2 - s.x1, s.y2 - s.y1) > 0.5]
+    assert long_segments
+    for s in long_segments:
+        mx, my = (s.x1 + s.x2) / 2, (s.y1 + s.y2) / 2
+        wx = pose.x + mx * math.cos(pose.yaw) - my * math.sin(pose.yaw)
+        wy = pose.y + mx * math.sin(pose.yaw) + my * math.cos(pose.yaw)
+        assert world.clearance(wx, wy) < 0.15
+        assert s.rms_error < 0.02
+
+
+def test_odometry_worker_integrates_joint_states(tmp_path):
+    config = parse({"bus": {"prefix": f"o{free_port()}",
+                            "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                    "worker": [{"name": "odo", "kind": "odometry", "counts_per_rev": 4096,
+                                "counts_per_metre_left": 4096 / (2 * math.pi * 0.1),
+                                "counts_per_metre_right": 4096 / (2 * math.pi * 0.1),
+                                "wheel_base_m": 0.3}]}, "inline")
+    daemon = Daemon(config)
+    daemon.start()
+    stop = threading.Event()
+    worker = OdometryWorker(config, find_worker(config, "odo"))
+    thread = threading.Thread(target=worker.run, args=(stop,))
+    thread.start()
+    try:
+        with open_session(config.bus, as_tool=True, wait_s=20) as session:
+            out: queue.Queue = queue.Queue()
+            sub = session.declare_subscriber(f"{config.bus.prefix}/processing/odo/odom", out.put)
+            pub = StreamPublisher(session, f"{config.bus.prefix}/can_encoder/wheels/joint_state",
+                                  messages.JOINT_STATE)
+            JointState = messages.TYPESTORE.types[messages.JOINT_STATE]
+            # both wheels roll 1 m (wheel radius 0.1 m): 10 rad each, in 50 steps. The
+            # counts are cumulative, so only the first and the last sample must get through:
+            # repeat those until the worker has them.
+            def joint_state(step: int, angle: float) -> object:
+                return JointState(header=messages.header(step * 20_000_000, "base_link"),
+                                  name=["left_wheel", "right_wheel"],
+                                  position=np.array([angle, angle]), velocity=np.zeros(0),
+                                  effort=np.zeros(0))
+
+            step = 0
+
+            def send(angle: float) -> None:
+                nonlocal step
+                step += 1
+                pub.publish(joint_state(step, angle), 1_000_000_000 + step * 20_000_000)
+
+            def first_taken() -> bool:
+                send(0.0)
+                return worker.counters["processed"] >= 1
+
+            wait_for(first_taken, 10, "the worker to take the first sample")
+            for i in range(1, 51):
+                send(i / 50 * 10.0)
+            last = None
+
+            def reached() -> bool:
+                nonlocal last
+                send(10.0)
+                while not out.empty():
+                    last = out.get()
+                return last is not None and messages.deserialize(
+                    last.payload.to_bytes(), messages.ODOMETRY).pose.pose.position.x > 0.999
+
+            wait_for(reached, 10, "the odometry to reach 1 m")
+            sub.undeclare()
+            pub.close()
+        odom = messages.deserialize(last.payload.to_bytes(), messages.ODOMETRY)
+        assert odom.pose.pose.position.x == pytest.approx(1.0, abs=0.002)
+        assert odom.pose.pose.position.y == pytest.approx(0.0, abs=1e-6)
+        assert odom.pose.covariance[0] > 0
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        daemon.shutdown()
