@@ -42,6 +42,25 @@ uint32 points
 std_msgs/Header header
 percept_msgs/WallSegment[] segments
 """,
+    # bearings [rad, CCW from the optical axis] to identified landmarks, from a camera worker
+    "percept_msgs/msg/LandmarkBearings": """
+std_msgs/Header header
+string[] ids
+float64[] bearings
+float64 bearing_sigma
+""",
+    # the region of floor positions three bearings allow within +-bearing_error
+    "percept_msgs/msg/TriangulationUncertainty": """
+std_msgs/Header header
+float64 x
+float64 z
+float64 theta
+float64 bearing_error
+float64 area
+float64[] polygon_x
+float64[] polygon_z
+float64[4] covariance
+""",
 }
 
 
@@ -76,6 +95,9 @@ POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 OBSTACLE_AHEAD = "percept_msgs/msg/ObstacleAhead"
 WALL_SEGMENTS = "percept_msgs/msg/WallSegments"
+LANDMARK_BEARINGS = "percept_msgs/msg/LandmarkBearings"
+TRIANGULATION_UNCERTAINTY = "percept_msgs/msg/TriangulationUncertainty"
+POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3
 
@@ -175,6 +197,14 @@ def odometry(stamp_ns: int, frame_id: str, child_frame_id: str, x: float, y: flo
                                                         covariance=covariance_6x6(cov3)),
         twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist,
                                                           covariance=np.zeros(36)))
+
+
+def pose_with_covariance(stamp_ns: int, frame_id: str, x: float, y: float, yaw: float,
+                         cov3: Any) -> Any:
+    return _T[POSE_WITH_COVARIANCE](
+        header=header(stamp_ns, frame_id),
+        pose=_T["geometry_msgs/msg/PoseWithCovariance"](pose=pose_2d(x, y, yaw),
+                                                        covariance=covariance_6x6(cov3)))
 
 
 def point_cloud_xy(stamp_ns: int, frame_id: str, points: Any) -> Any:

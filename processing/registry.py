@@ -14,6 +14,7 @@ WORKER_KINDS: dict[str, str] = {
     "sonar_map": "processing.workers.sonar_map:SonarMapWorker",
     "laser": "processing.workers.laser:LaserWorker",
     "odometry": "processing.workers.odometry:OdometryWorker",
+    "landmark_localisation": "processing.workers.localisation:LocalisationWorker",
 }
 
 

@@ -183,3 +183,62 @@ def test_odometry_worker_integrates_joint_states(tmp_path):
         stop.set()
         thread.join(timeout=10)
         daemon.shutdown()
+
+
+def test_landmark_localisation_worker(tmp_path):
+    from processing import landmark_localisation as ll
+    from processing.workers.localisation import LocalisationWorker
+
+    marks = [["a", 0.0, 5.0], ["b", 3.0, 6.0], ["c", -3.0, 4.0], ["d", 4.0, 2.0]]
+    config = parse({"bus": {"prefix": f"l{free_port()}",
+                            "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                    "worker": [{"name": "loc", "kind": "landmark_localisation",
+                                "landmarks": marks, "initial": [0.3, 0.3, 80.0]}]}, "inline")
+    daemon = Daemon(config)
+    daemon.start()
+    stop = threading.Event()
+    worker = LocalisationWorker(config, find_worker(config, "loc"))
+    thread = threading.Thread(target=worker.run, args=(stop,))
+    thread.start()
+    rng = np.random.default_rng(3)
+    truth = ll.Pose(0.2, 0.5, math.radians(90))
+    try:
+        with open_session(config.bus, as_tool=True, wait_s=20) as session:
+            fixes: queue.Queue = queue.Queue()
+            regions: queue.Queue = queue.Queue()
+            subs = [session.declare_subscriber(f"{config.bus.prefix}/processing/loc/fix",
+                                               fixes.put),
+                    session.declare_subscriber(f"{config.bus.prefix}/processing/loc/uncertainty",
+                                               regions.put)]
+            pub = StreamPublisher(session, f"{config.bus.prefix}/camera/front/landmark_bearings",
+                                  messages.LANDMARK_BEARINGS)
+            Bearings = messages.TYPESTORE.types[messages.LANDMARK_BEARINGS]
+            step = [0]
+
+            def send(ids):
+                step[0] += 1
+                lm = np.array([[x, z] for i, x, z in marks if i in ids])
+                b = ll.bearings_from_pose(truth, lm) + rng.normal(0, math.radians(0.2), len(lm))
+                pub.publish(Bearings(header=messages.header(step[0], "cam"), ids=list(ids),
+                                     bearings=b, bearing_sigma=math.radians(0.2)), step[0])
+
+            wait_for(lambda: send(["a", "b", "c", "d"]) or not fixes.empty(), 10, "a fix")
+            fix = messages.deserialize(fixes.get().payload.to_bytes(),
+                                       messages.POSE_WITH_COVARIANCE)
+            error = np.array([fix.pose.pose.position.x - truth.x,
+                              fix.pose.pose.position.y - truth.z])
+            cov = np.asarray(fix.pose.covariance).reshape(6, 6)[:2, :2]
+            assert np.linalg.norm(error) < 0.2
+            assert error @ np.linalg.solve(cov, error) < 16    # within 4 sigma of its claim
+            wait_for(lambda: send(["a", "b", "c"]) or not regions.empty(), 10, "a region")
+            region = messages.deserialize(regions.get().payload.to_bytes(),
+                                          messages.TRIANGULATION_UNCERTAINTY)
+            assert region.area > 0 and len(region.polygon_x) > 8
+            assert region.bearing_error == pytest.approx(math.radians(0.5))
+            for s in subs:
+                s.undeclare()
+            pub.close()
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        daemon.shutdown()
