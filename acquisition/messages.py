@@ -49,6 +49,21 @@ string[] ids
 float64[] bearings
 float64 bearing_sigma
 """,
+    # objects of a known kind seen in an image: their projected areas [px^2]
+    "percept_msgs/msg/ProjectedObjects": """
+std_msgs/Header header
+string[] labels
+float64[] areas_px
+float64 focal_px
+""",
+    # distances from size, with the error band a +-size_tolerance wrong size model gives
+    "percept_msgs/msg/ObjectDistances": """
+std_msgs/Header header
+string[] labels
+float64[] distances
+float64[] distance_low
+float64[] distance_high
+""",
     # the region of floor positions three bearings allow within +-bearing_error
     "percept_msgs/msg/TriangulationUncertainty": """
 std_msgs/Header header
@@ -96,6 +111,8 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 OBSTACLE_AHEAD = "percept_msgs/msg/ObstacleAhead"
 WALL_SEGMENTS = "percept_msgs/msg/WallSegments"
 LANDMARK_BEARINGS = "percept_msgs/msg/LandmarkBearings"
+PROJECTED_OBJECTS = "percept_msgs/msg/ProjectedObjects"
+OBJECT_DISTANCES = "percept_msgs/msg/ObjectDistances"
 TRIANGULATION_UNCERTAINTY = "percept_msgs/msg/TriangulationUncertainty"
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 

@@ -15,6 +15,7 @@ WORKER_KINDS: dict[str, str] = {
     "laser": "processing.workers.laser:LaserWorker",
     "odometry": "processing.workers.odometry:OdometryWorker",
     "landmark_localisation": "processing.workers.localisation:LocalisationWorker",
+    "size_distance": "processing.workers.size_distance:SizeDistanceWorker",
 }
 
 

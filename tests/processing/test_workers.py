@@ -242,3 +242,57 @@ def test_landmark_localisation_worker(tmp_path):
         stop.set()
         thread.join(timeout=10)
         daemon.shutdown()
+
+
+def test_size_distance_worker_and_a_slow_worker_drops_the_oldest(tmp_path):
+    from processing.workers.size_distance import SizeDistanceWorker
+
+    config = parse({"bus": {"prefix": f"z{free_port()}",
+                            "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                    "worker": [{"name": "size", "kind": "size_distance", "queue": 2,
+                                "sizes": {"adult": 0.8}}]}, "inline")
+    daemon = Daemon(config)
+    daemon.start()
+    stop = threading.Event()
+    worker = SizeDistanceWorker(config, find_worker(config, "size"))
+    gate = threading.Event()
+    original = worker.handle
+
+    def slow(*args):
+        gate.wait(10)      # a worker that has fallen behind
+        original(*args)
+
+    worker.handle = slow
+    thread = threading.Thread(target=worker.run, args=(stop,))
+    thread.start()
+    try:
+        with open_session(config.bus, as_tool=True, wait_s=20) as session:
+            out: queue.Queue = queue.Queue()
+            sub = session.declare_subscriber(f"{config.bus.prefix}/processing/size/distances",
+                                             out.put)
+            pub = StreamPublisher(session, f"{config.bus.prefix}/camera/front/projected_objects",
+                                  messages.PROJECTED_OBJECTS)
+            Objects = messages.TYPESTORE.types[messages.PROJECTED_OBJECTS]
+            f, z = 800.0, 4.0
+            area_px = f * f * 0.8 / z ** 2
+
+            def send():
+                pub.publish(Objects(header=messages.header(1, "cam"), labels=["adult", "cat"],
+                                    areas_px=np.array([area_px, 50.0]), focal_px=f), 1)
+                return worker.counters["dropped"] >= 3
+
+            wait_for(send, 10, "the queue to overflow")
+            assert worker.counters["received"] - worker.counters["dropped"] <= 3
+            gate.set()
+            msg = messages.deserialize(out.get(timeout=10).payload.to_bytes(),
+                                       messages.OBJECT_DISTANCES)
+            assert list(msg.labels) == ["adult"]            # unknown kinds are skipped
+            assert msg.distances[0] == pytest.approx(z)
+            assert msg.distance_low[0] < z < msg.distance_high[0]
+            sub.undeclare()
+            pub.close()
+    finally:
+        gate.set()
+        stop.set()
+        thread.join(timeout=10)
+        daemon.shutdown()
