@@ -171,33 +171,56 @@ class Daemon:
     def _ground_truth_loop(self) -> None:
         """With twins running, the simulated robot's true pose at 20 Hz on
         ``<prefix>/sim/ground_truth/odom`` (nav_msgs/msg/Odometry, frame ``map``): what
-        workers use as the robot pose in simulation, and what tests compare against."""
+        workers use as the robot pose in simulation, and what tests compare against.
+
+        Also the wheels' angles on ``<prefix>/sim/wheels/joint_state`` (JointState
+        ``left_wheel``/``right_wheel`` [rad]; wheel radius 0.05 m, wheel base 0.30 m), so the
+        odometry worker has something to integrate. This is not a device twin: the CAN
+        encoder twins (with their own protocol) will replace it.
+        """
+        import numpy as np
+
         from acquisition.bus import StreamPublisher
 
         assert self.session is not None
-        publisher = StreamPublisher(self.session, f"{self.config.bus.prefix}/sim/ground_truth/odom",
+        prefix = self.config.bus.prefix
+        publisher = StreamPublisher(self.session, f"{prefix}/sim/ground_truth/odom",
                                     messages.ODOMETRY)
+        wheels = StreamPublisher(self.session, f"{prefix}/sim/wheels/joint_state",
+                                 messages.JOINT_STATE)
+        joint_state = messages.TYPESTORE.types[messages.JOINT_STATE]
+        radius, base = 0.05, 0.30
+        left = right = 0.0
         world, clock = self.twins.world, self.twins.clock
         previous = None
         try:
             while not self.stop_event.wait(0.05):
                 now_ns = time.monotonic_ns()
+                wall = self.clock.to_wall_ns(now_ns)
                 t = clock.world_time(now_ns)
                 pose = world.robot_pose(t)
                 v = omega = 0.0
                 if previous is not None:
                     dt = t - previous[0]
+                    last = previous[1]
+                    dx, dy = pose.x - last.x, pose.y - last.y
+                    forward = dx * math.cos(last.yaw) + dy * math.sin(last.yaw)
+                    dyaw = math.remainder(pose.yaw - last.yaw, math.tau)
+                    left += (forward - dyaw * base / 2) / radius
+                    right += (forward + dyaw * base / 2) / radius
                     if dt > 0:
-                        v = math.hypot(pose.x - previous[1].x, pose.y - previous[1].y) / dt
-                        dyaw = math.remainder(pose.yaw - previous[1].yaw, math.tau)
+                        v = math.hypot(dx, dy) / dt
                         omega = dyaw / dt
                 previous = (t, pose)
-                publisher.publish(messages.odometry(self.clock.to_wall_ns(now_ns), "map",
-                                                    "base_link", pose.x, pose.y, pose.yaw,
-                                                    [[0.0] * 3] * 3, v, omega),
-                                  self.clock.to_wall_ns(now_ns))
+                publisher.publish(messages.odometry(wall, "map", "base_link", pose.x, pose.y,
+                                                    pose.yaw, [[0.0] * 3] * 3, v, omega), wall)
+                wheels.publish(joint_state(header=messages.header(wall, "base_link"),
+                                           name=["left_wheel", "right_wheel"],
+                                           position=np.array([left, right]),
+                                           velocity=np.zeros(0), effort=np.zeros(0)), wall)
         finally:
             publisher.close()
+            wheels.close()
 
     def run(self, duration_s: float | None = None) -> None:
         """Turn the main loop until stopped, reload requested or ``duration_s`` passed."""
