@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import queue
 import threading
@@ -20,6 +21,25 @@ from processing.workers.sonar_map import SonarMapWorker
 from sims.world import default_world
 from tests.conftest import free_port, wait_for
 
+
+@contextlib.contextmanager
+def running(config, *workers):
+    """The daemon and ``workers`` running on one bus; stopped and joined on exit."""
+    daemon = Daemon(config)
+    daemon.start()
+    stop = threading.Event()
+    threads = [threading.Thread(target=w.run, args=(stop,)) for w in workers]
+    for thread in threads:
+        thread.start()
+    try:
+        yield daemon
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=10)
+        daemon.shutdown()
+
+
 SONARS = [("front", [0.2, 0.0, 0.0]), ("left", [0.0, 0.15, 90.0]),
           ("right", [0.0, -0.15, -90.0]), ("rear", [-0.2, 0.0, 180.0])]
 
@@ -37,20 +57,11 @@ def robot(tmp_path):
                     "origin_x": -1.0, "origin_y": -1.0, "publish_period_s": 0.5},
                    {"name": "laser", "kind": "laser"}],
     }, "inline")
-    daemon = Daemon(config)
-    daemon.start()
-    stop = threading.Event()
     workers = {spec.name: cls(config, spec) for spec, cls in
                ((find_worker(config, "map"), SonarMapWorker),
                 (find_worker(config, "laser"), LaserWorker))}
-    threads = [threading.Thread(target=w.run, args=(stop,)) for w in workers.values()]
-    for t in threads:
-        t.start()
-    yield daemon, config, workers
-    stop.set()
-    for t in threads:
-        t.join(timeout=10)
-    daemon.shutdown()
+    with running(config, *workers.values()) as daemon:
+        yield daemon, config, workers
 
 
 def test_the_sonar_map_matches_the_floor_plan(robot):
@@ -126,13 +137,8 @@ def test_odometry_worker_integrates_joint_states(tmp_path):
                                 "counts_per_metre_left": 4096 / (2 * math.pi * 0.1),
                                 "counts_per_metre_right": 4096 / (2 * math.pi * 0.1),
                                 "wheel_base_m": 0.3}]}, "inline")
-    daemon = Daemon(config)
-    daemon.start()
-    stop = threading.Event()
     worker = OdometryWorker(config, find_worker(config, "odo"))
-    thread = threading.Thread(target=worker.run, args=(stop,))
-    thread.start()
-    try:
+    with running(config, worker):
         with open_session(config.bus, as_tool=True, wait_s=20) as session:
             out: queue.Queue = queue.Queue()
             sub = session.declare_subscriber(f"{config.bus.prefix}/processing/odo/odom", out.put)
@@ -179,10 +185,6 @@ def test_odometry_worker_integrates_joint_states(tmp_path):
         assert odom.pose.pose.position.x == pytest.approx(1.0, abs=0.002)
         assert odom.pose.pose.position.y == pytest.approx(0.0, abs=1e-6)
         assert odom.pose.covariance[0] > 0
-    finally:
-        stop.set()
-        thread.join(timeout=10)
-        daemon.shutdown()
 
 
 def test_landmark_localisation_worker(tmp_path):
@@ -194,54 +196,44 @@ def test_landmark_localisation_worker(tmp_path):
                             "listen": [f"tcp/127.0.0.1:{free_port()}"]},
                     "worker": [{"name": "loc", "kind": "landmark_localisation",
                                 "landmarks": marks, "initial": [0.3, 0.3, 80.0]}]}, "inline")
-    daemon = Daemon(config)
-    daemon.start()
-    stop = threading.Event()
     worker = LocalisationWorker(config, find_worker(config, "loc"))
-    thread = threading.Thread(target=worker.run, args=(stop,))
-    thread.start()
     rng = np.random.default_rng(3)
     truth = ll.Pose(0.2, 0.5, math.radians(90))
-    try:
-        with open_session(config.bus, as_tool=True, wait_s=20) as session:
-            fixes: queue.Queue = queue.Queue()
-            regions: queue.Queue = queue.Queue()
-            subs = [session.declare_subscriber(f"{config.bus.prefix}/processing/loc/fix",
-                                               fixes.put),
-                    session.declare_subscriber(f"{config.bus.prefix}/processing/loc/uncertainty",
-                                               regions.put)]
-            pub = StreamPublisher(session, f"{config.bus.prefix}/camera/front/landmark_bearings",
-                                  messages.LANDMARK_BEARINGS)
-            Bearings = messages.TYPESTORE.types[messages.LANDMARK_BEARINGS]
-            step = [0]
+    with running(config, worker), open_session(config.bus, as_tool=True, wait_s=20) as session:
+        fixes: queue.Queue = queue.Queue()
+        regions: queue.Queue = queue.Queue()
+        subs = [session.declare_subscriber(f"{config.bus.prefix}/processing/loc/fix",
+                                           fixes.put),
+                session.declare_subscriber(f"{config.bus.prefix}/processing/loc/uncertainty",
+                                           regions.put)]
+        pub = StreamPublisher(session, f"{config.bus.prefix}/camera/front/landmark_bearings",
+                              messages.LANDMARK_BEARINGS)
+        Bearings = messages.TYPESTORE.types[messages.LANDMARK_BEARINGS]
+        step = [0]
 
-            def send(ids):
-                step[0] += 1
-                lm = np.array([[x, z] for i, x, z in marks if i in ids])
-                b = ll.bearings_from_pose(truth, lm) + rng.normal(0, math.radians(0.2), len(lm))
-                pub.publish(Bearings(header=messages.header(step[0], "cam"), ids=list(ids),
-                                     bearings=b, bearing_sigma=math.radians(0.2)), step[0])
+        def send(ids):
+            step[0] += 1
+            lm = np.array([[x, z] for i, x, z in marks if i in ids])
+            b = ll.bearings_from_pose(truth, lm) + rng.normal(0, math.radians(0.2), len(lm))
+            pub.publish(Bearings(header=messages.header(step[0], "cam"), ids=list(ids),
+                                 bearings=b, bearing_sigma=math.radians(0.2)), step[0])
 
-            wait_for(lambda: send(["a", "b", "c", "d"]) or not fixes.empty(), 10, "a fix")
-            fix = messages.deserialize(fixes.get().payload.to_bytes(),
-                                       messages.POSE_WITH_COVARIANCE)
-            error = np.array([fix.pose.pose.position.x - truth.x,
-                              fix.pose.pose.position.y - truth.z])
-            cov = np.asarray(fix.pose.covariance).reshape(6, 6)[:2, :2]
-            assert np.linalg.norm(error) < 0.2
-            assert error @ np.linalg.solve(cov, error) < 16    # within 4 sigma of its claim
-            wait_for(lambda: send(["a", "b", "c"]) or not regions.empty(), 10, "a region")
-            region = messages.deserialize(regions.get().payload.to_bytes(),
-                                          messages.TRIANGULATION_UNCERTAINTY)
-            assert region.area > 0 and len(region.polygon_x) > 8
-            assert region.bearing_error == pytest.approx(math.radians(0.5))
-            for s in subs:
-                s.undeclare()
-            pub.close()
-    finally:
-        stop.set()
-        thread.join(timeout=10)
-        daemon.shutdown()
+        wait_for(lambda: send(["a", "b", "c", "d"]) or not fixes.empty(), 10, "a fix")
+        fix = messages.deserialize(fixes.get().payload.to_bytes(),
+                                   messages.POSE_WITH_COVARIANCE)
+        error = np.array([fix.pose.pose.position.x - truth.x,
+                          fix.pose.pose.position.y - truth.z])
+        cov = np.asarray(fix.pose.covariance).reshape(6, 6)[:2, :2]
+        assert np.linalg.norm(error) < 0.2
+        assert error @ np.linalg.solve(cov, error) < 16    # within 4 sigma of its claim
+        wait_for(lambda: send(["a", "b", "c"]) or not regions.empty(), 10, "a region")
+        region = messages.deserialize(regions.get().payload.to_bytes(),
+                                      messages.TRIANGULATION_UNCERTAINTY)
+        assert region.area > 0 and len(region.polygon_x) > 8
+        assert region.bearing_error == pytest.approx(math.radians(0.5))
+        for s in subs:
+            s.undeclare()
+        pub.close()
 
 
 def test_size_distance_worker_and_a_slow_worker_drops_the_oldest(tmp_path):
@@ -251,9 +243,6 @@ def test_size_distance_worker_and_a_slow_worker_drops_the_oldest(tmp_path):
                             "listen": [f"tcp/127.0.0.1:{free_port()}"]},
                     "worker": [{"name": "size", "kind": "size_distance", "queue": 2,
                                 "sizes": {"adult": 0.8}}]}, "inline")
-    daemon = Daemon(config)
-    daemon.start()
-    stop = threading.Event()
     worker = SizeDistanceWorker(config, find_worker(config, "size"))
     gate = threading.Event()
     original = worker.handle
@@ -263,9 +252,8 @@ def test_size_distance_worker_and_a_slow_worker_drops_the_oldest(tmp_path):
         original(*args)
 
     worker.handle = slow
-    thread = threading.Thread(target=worker.run, args=(stop,))
-    thread.start()
-    try:
+    with running(config, worker), contextlib.ExitStack() as release:
+        release.callback(gate.set)   # never leave the worker blocked at exit
         with open_session(config.bus, as_tool=True, wait_s=20) as session:
             out: queue.Queue = queue.Queue()
             sub = session.declare_subscriber(f"{config.bus.prefix}/processing/size/distances",
@@ -291,8 +279,3 @@ def test_size_distance_worker_and_a_slow_worker_drops_the_oldest(tmp_path):
             assert msg.distance_low[0] < z < msg.distance_high[0]
             sub.undeclare()
             pub.close()
-    finally:
-        gate.set()
-        stop.set()
-        thread.join(timeout=10)
-        daemon.shutdown()
