@@ -103,6 +103,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
                 children = WorkerProcesses(config, args.config, args.listen)
                 children.start()
+                daemon.tick_hooks.append(children.poll)
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             daemon.run(remaining)
         finally:
@@ -315,12 +316,34 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 # --- worker ---------------------------------------------------------------------------
 def cmd_worker(args: argparse.Namespace) -> int:
+    """Run one worker; SIGHUP (systemctl reload) restarts it with the config read again."""
     from processing.runner import run_worker
 
     config = _load(args.config, args.listen)
-    stop = threading.Event()
-    _install_signals(stop)
-    return run_worker(args.name, config, stop, args.duration)
+    done = threading.Event()
+    while True:
+        stop = threading.Event()
+        reload = threading.Event()
+
+        def on_stop(signum: int, frame: object, stop: threading.Event = stop) -> None:
+            done.set()
+            stop.set()
+
+        def on_reload(signum: int, frame: object, stop: threading.Event = stop,
+                      reload: threading.Event = reload) -> None:
+            reload.set()
+            stop.set()
+
+        signal.signal(signal.SIGINT, on_stop)
+        signal.signal(signal.SIGTERM, on_stop)
+        signal.signal(signal.SIGHUP, on_reload)
+        status = run_worker(args.name, config, stop, args.duration)
+        if done.is_set() or not reload.is_set() or status != 0:
+            return status
+        try:
+            config = _load(args.config, args.listen)
+        except ConfigError as exc:
+            log.error("reload refused, keeping the running config: %s", exc)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -73,6 +73,7 @@ class Daemon:
         self._truth_thread: threading.Thread | None = None
         self._ready_sent = False
         self.started_at = time.monotonic()
+        self.tick_hooks: list[Any] = []   # called from the main loop (e.g. worker restarts)
 
     # --- start-up -------------------------------------------------------------------
     def start(self) -> None:
@@ -209,7 +210,7 @@ class Daemon:
                     left += (forward - dyaw * base / 2) / radius
                     right += (forward + dyaw * base / 2) / radius
                     if dt > 0:
-                        v = math.hypot(dx, dy) / dt
+                        v = forward / dt   # signed: negative when reversing
                         omega = dyaw / dt
                 previous = (t, pose)
                 publisher.publish(messages.odometry(wall, "map", "base_link", pose.x, pose.y,
@@ -233,6 +234,8 @@ class Daemon:
                                  max(0.0, min(0.5, deadline - time.monotonic())))
 
     def _tick(self) -> None:
+        for hook in self.tick_hooks:
+            hook()
         line = self.status_line()
         if not self._ready_sent:
             # Up = streaming, or the first attempt failed (absent devices are retried later).

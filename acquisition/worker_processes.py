@@ -2,7 +2,8 @@
 
 Each ``[[worker]]`` runs as ``percept worker NAME`` in its own process (a worker never
 blocks the daemon: it has its own interpreter and GIL), connected to the daemon's bus like
-any tool. Children are stopped with SIGTERM when the daemon stops, killed after 5 s.
+any tool. A worker that exits is logged and started again, at most once every
+``RESTART_MIN_S``. Children are stopped with SIGTERM when the daemon stops, killed after 5 s.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import logging
 import signal
 import subprocess
 import sys
+import time
 
 from acquisition.config import Config
 
@@ -23,17 +25,35 @@ class WorkerProcesses:
         self.config_path = config_path
         self.listen = listen
         self.children: dict[str, subprocess.Popen] = {}
+        self.started_at: dict[str, float] = {}
+        self.restarts: dict[str, int] = {}
+
+    RESTART_MIN_S = 2.0
+
+    def _spawn(self, name: str) -> None:
+        argv = [sys.executable, "-m", "acquisition.cli", "worker", name]
+        if self.config_path:
+            argv += ["--config", self.config_path]
+        if self.listen:
+            argv += ["--listen", self.listen]
+        self.children[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+        self.started_at[name] = time.monotonic()
+        log.info("started worker %s, pid %d", name, self.children[name].pid)
 
     def start(self) -> None:
         for spec in self.config.workers:
-            argv = [sys.executable, "-m", "acquisition.cli", "worker", spec.name]
-            if self.config_path:
-                argv += ["--config", self.config_path]
-            if self.listen:
-                argv += ["--listen", self.listen]
-            self.children[spec.name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
-            log.info("started worker %s (%s), pid %d", spec.name, spec.kind,
-                     self.children[spec.name].pid)
+            self._spawn(spec.name)
+
+    def poll(self) -> None:
+        """Restart workers that exited (called from the daemon's main loop)."""
+        for name, child in list(self.children.items()):
+            code = child.poll()
+            if code is None or time.monotonic() - self.started_at[name] < self.RESTART_MIN_S:
+                continue
+            self.restarts[name] = self.restarts.get(name, 0) + 1
+            log.warning("worker %s exited with %s; restarting (%d)", name, code,
+                        self.restarts[name])
+            self._spawn(name)
 
     def stop(self) -> None:
         for child in self.children.values():

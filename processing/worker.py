@@ -44,6 +44,13 @@ class Worker:
         self.counters = {"received": 0, "processed": 0, "dropped": 0, "undecodable": 0,
                          "errors": 0, "published": 0}
         self.last_error = ""
+        self.verdicts: dict[str, int] = {}
+        self._verdict_lock = threading.Lock()   # the status queryable reads from its thread
+
+    def tally(self, verdict: str) -> None:
+        """Count one outcome (e.g. a filter's rejection reason), shown in the status."""
+        with self._verdict_lock:
+            self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
 
     # --- for subclasses -----------------------------------------------------------
     def inputs(self) -> tuple[str, ...]:
@@ -62,8 +69,10 @@ class Worker:
         self.counters["published"] += 1
 
     def status(self) -> dict[str, Any]:
+        with self._verdict_lock:
+            verdicts = dict(self.verdicts)
         return {"name": self.spec.name, "kind": self.kind, "inputs": list(self.inputs()),
-                **self.counters, "last_error": self.last_error}
+                **self.counters, "verdicts": verdicts, "last_error": self.last_error}
 
     # --- the loop ----------------------------------------------------------------------
     def run(self, stop: threading.Event, duration: float | None = None,

@@ -58,6 +58,9 @@ class LocalisationWorker(Worker):
         self._odom: tuple[float, float, float] | None = None
         self.fixes = 0
         self.rejected = 0
+        self.gated = 0
+
+    GATE = 11.34   # chi-square, 3 degrees of freedom, 99 %
 
     def inputs(self) -> tuple[str, ...]:
         return (*super().inputs(), self.params["odom_key"].format(prefix=self.prefix))
@@ -100,7 +103,16 @@ class LocalisationWorker(Worker):
         fix = estimate.pose
         self.publish("fix", messages.POSE_WITH_COVARIANCE, messages.pose_with_covariance(
             stamp_ns, "map", fix.x, fix.z, fix.theta, estimate.covariance), stamp_ns)
-        self.filter.correct(fix, estimate.covariance + np.eye(3) * 1e-9)
+        if self.fixes == 1:
+            # the first fix starts the filter: gating it against an arbitrary initial guess
+            # would reject every fix of a robot that did not start where the config says
+            self.filter = ll.PoseKalmanFilter(fix, estimate.covariance + np.eye(3) * 1e-9)
+        else:
+            correction = self.filter.correct(fix, estimate.covariance + np.eye(3) * 1e-9,
+                                             gate=self.GATE)
+            if not correction.accepted:   # a misidentified landmark: don't let it pull
+                self.gated += 1
+                return
         pose = self.filter.pose
         self.publish("pose", messages.POSE_WITH_COVARIANCE, messages.pose_with_covariance(
             stamp_ns, "map", pose.x, pose.z, pose.theta, self.filter.covariance), stamp_ns)
@@ -124,4 +136,5 @@ class LocalisationWorker(Worker):
                      stamp_ns)
 
     def status(self) -> dict[str, Any]:
-        return {**super().status(), "fixes": self.fixes, "rejected_fixes": self.rejected}
+        return {**super().status(), "fixes": self.fixes, "rejected_fixes": self.rejected,
+                "gated_fixes": self.gated}

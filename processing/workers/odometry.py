@@ -28,9 +28,10 @@ class OdometryWorker(Worker):
         Key("right_joint", (str,), "right_wheel", "JointState name of the right wheel"),
         Key("counts_per_rev", (int,), 4096, "encoder counts per wheel revolution",
             schema.positive),
-        Key("counts_per_metre_left", (float,), 6520.0, "calibrated left counts per metre",
+        # defaults: 4096 counts per revolution on a 0.05 m wheel, as the simulated robot
+        Key("counts_per_metre_left", (float,), 13038.9, "calibrated left counts per metre",
             schema.positive),
-        Key("counts_per_metre_right", (float,), 6520.0, "calibrated right counts per metre",
+        Key("counts_per_metre_right", (float,), 13038.9, "calibrated right counts per metre",
             schema.positive),
         Key("wheel_base_m", (float,), 0.30, "calibrated wheel base [m]", schema.positive),
         Key("k_wheel", (float,), 1e-4, "wheel travel variance per metre rolled [m]"),
@@ -44,6 +45,13 @@ class OdometryWorker(Worker):
                              q["wheel_base_m"]), q["k_wheel"], q["k_wheel"])
         self.latest: dict[str, float] = {}
         self.fresh: set[str] = set()
+        self._previous: tuple[float, float] | None = None
+        self.restarts = 0
+
+    max_step_rad = 200.0   # a wheel turning more than this between two samples: a restart
+
+    def status(self) -> dict[str, Any]:
+        return {**super().status(), "restarts": self.restarts}
 
     def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         if msgtype != messages.JOINT_STATE:
@@ -55,6 +63,18 @@ class OdometryWorker(Worker):
         left, right = self.params["left_joint"], self.params["right_joint"]
         if {left, right} <= self.fresh:
             self.fresh.clear()
+            jump = max(abs(self.latest[left] - self._previous[0]),
+                       abs(self.latest[right] - self._previous[1])) if self._previous else 0
+            if jump > self.max_step_rad:
+                # the encoders restarted (a daemon restart, a node reset): keep the pose,
+                # start integrating afresh from the new counts
+                state = self.odometry.state
+                self.restarts += 1
+                self.odometry = DiffDriveOdometry(
+                    self.odometry.calibration, self.params["k_wheel"], self.params["k_wheel"],
+                    (state.x, state.y, state.theta) if state else (0.0, 0.0, 0.0),
+                    state.covariance if state else None)
+            self._previous = (self.latest[left], self.latest[right])
             per_rad = self.params["counts_per_rev"] / (2 * math.pi)
             state = self.odometry.update(round(self.latest[left] * per_rad),
                                          round(self.latest[right] * per_rad), stamp_ns / 1e9)

@@ -25,7 +25,6 @@ class RangeFilterWorker(Worker):
     def __init__(self, *args: Any) -> None:
         super().__init__(*args)
         self.filters: dict[str, RangeFilter] = {}
-        self.verdicts: dict[str, int] = {}
 
     def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         if msgtype != messages.RANGE:
@@ -34,10 +33,7 @@ class RangeFilterWorker(Worker):
         f = self.filters.setdefault(device, RangeFilter(
             self.params["window"], self.params["tolerance_m"], self.params["tolerance_rel"]))
         verdict = f.update(message.range, message.min_range, message.max_range)
-        self.verdicts[verdict.reason] = self.verdicts.get(verdict.reason, 0) + 1
+        self.tally(verdict.reason)
         if verdict.accepted:
             self.publish(f"{device}/range", messages.RANGE,
                          replace(message, range=verdict.median_m), stamp_ns)
-
-    def status(self) -> dict[str, Any]:
-        return {**super().status(), "verdicts": dict(self.verdicts)}

@@ -45,7 +45,6 @@ class SonarMapWorker(Worker):
                                   (q["origin_x"], q["origin_y"]))
         self.mapper = SonarMapper(self.grid, CrossTalkFilter(self._overlapping_pairs()))
         self.pose = PoseSource(q["pose_key"].format(prefix=self.prefix))
-        self.verdicts: dict[str, int] = {}
         self._last_publish_ns = 0
 
     def _overlapping_pairs(self) -> list[tuple[str, str]]:
@@ -79,14 +78,14 @@ class SonarMapWorker(Worker):
             return
         mount = self._mount(key.split("/")[-2])
         if mount is None:
-            self.verdicts["unknown_device"] = self.verdicts.get("unknown_device", 0) + 1
+            self.tally("unknown_device")
             return
         model = SonarModel.from_range_message(message.field_of_view, message.min_range,
                                               message.max_range, message.variance)
         verdict = self.mapper.add(key.split("/")[-2], stamp_ns / 1e9,
                                   self.pose.pose.compose(mount),
                                   float(message.range), model)
-        self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
+        self.tally(verdict)
         if stamp_ns - self._last_publish_ns >= self.params["publish_period_s"] * 1e9:
             self._last_publish_ns = stamp_ns
             g = self.grid
@@ -96,5 +95,5 @@ class SonarMapWorker(Worker):
 
     def status(self) -> dict[str, Any]:
         observed = int(self.grid.observed().sum())
-        return {**super().status(), "verdicts": dict(self.verdicts),
-                "observed_cells": observed, "have_pose": self.pose.pose is not None}
+        return {**super().status(), "observed_cells": observed,
+                "have_pose": self.pose.pose is not None}
