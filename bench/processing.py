@@ -94,8 +94,15 @@ def algorithms() -> list[tuple[str, float, float | None, float]]:
         corridor_obstacle(pts, 0.25, 0.15, front_offset_m=0.2)
         extract_lines(pts)
 
+    import cv2
+
+    pts = scan_to_points(ranges, 0.0, math.radians(0.5), mount)
+    contour = pts.astype(np.float32).reshape(-1, 1, 2)
     out.append(("laser: points + corridor + split-and-merge (361 rays)", per_call(laser, 200),
                 None, 75.0))
+    out.append(("split-and-merge vs OpenCV approxPolyDP (split only)",
+                per_call(lambda: extract_lines(pts), 200),
+                per_call(lambda: cv2.approxPolyDP(contour, 0.03, False), 2000), 75.0))
     out.append(("laser: points + corridor only (361 rays)", per_call(lambda: corridor_obstacle(
         scan_to_points(ranges, 0.0, math.radians(0.5), mount), 0.25, 0.15), 500),
         per_call(lambda: python_points_and_corridor(ranges, 0.0, math.radians(0.5), mount,
@@ -107,7 +114,18 @@ def algorithms() -> list[tuple[str, float, float | None, float]]:
         i = next(counter)
         odo.update(i * 10, i * 11, i * 0.02)
 
-    out.append(("odometry update", per_call(odometry_step, 2000), None, 50.0))
+    def python_odometry_step(state=[0.0, 0.0, 0.0, 0, 0]) -> None:   # noqa: B006
+        """Baseline: the same arc model in plain Python, no covariance."""
+        state[3] += 10
+        state[4] += 11
+        d_l, d_r = 10 / 4000.0, 11 / 4000.0
+        d, dtheta = (d_l + d_r) / 2, (d_r - d_l) / 0.3
+        state[0] += d * math.cos(state[2] + dtheta / 2)
+        state[1] += d * math.sin(state[2] + dtheta / 2)
+        state[2] += dtheta
+
+    out.append(("odometry update (with covariance)", per_call(odometry_step, 2000),
+                per_call(python_odometry_step, 20000), 50.0))
     try:
         from processing import landmark_localisation as ll
 
@@ -116,8 +134,22 @@ def algorithms() -> list[tuple[str, float, float | None, float]]:
         truth = ll.Pose(0.5, 0.2, 0.1)
         bearings = ll.bearings_from_pose(truth, landmarks)
         seed = ll.Pose(0.8, 0.0, 0.2)
-        out.append(("least-squares pose, 6 landmarks", per_call(
-            lambda: ll.least_squares_pose(landmarks, bearings, seed), 200), None, 25.0))
+        def numeric_gauss_newton() -> None:
+            """Baseline: plain Gauss-Newton with a finite-difference Jacobian, 10 steps."""
+            q = seed.as_array()
+            for _ in range(10):
+                r = bearings - ll.bearings_from_pose(ll.Pose.from_array(q), landmarks)
+                jac = np.empty((len(r), 3))
+                for k in range(3):
+                    dq = np.zeros(3)
+                    dq[k] = 1e-6
+                    jac[:, k] = (ll.bearings_from_pose(ll.Pose.from_array(q + dq), landmarks)
+                                 - ll.bearings_from_pose(ll.Pose.from_array(q), landmarks)) / 1e-6
+                q = q + np.linalg.lstsq(jac, r, rcond=None)[0]
+
+        out.append(("least-squares pose, 6 landmarks (LM, analytic)", per_call(
+            lambda: ll.least_squares_pose(landmarks, bearings, seed), 200),
+            per_call(numeric_gauss_newton, 100), 25.0))
     except (ImportError, AttributeError, TypeError) as exc:  # module API still moving
         out.append((f"least-squares pose: unavailable ({exc})", math.nan, None, 25.0))
     return out
@@ -156,7 +188,12 @@ def main() -> None:
     print(f"{'algorithm':<56} {'per call':>10} {'baseline':>10} {'speed-up':>9} "
           f"{'rate':>7} {'% core':>7}")
     for name, t, base, rate in algorithms():
-        speedup = f"{base / t:>8.0f}x" if base else f"{'-':>9}"
+        if not base:
+            speedup = f"{'-':>9}"
+        elif base >= t:
+            speedup = f"{base / t:>5.0f}x up"
+        else:
+            speedup = f"{t / base:>3.0f}x slow"
         base_text = f"{base * 1e6:>8.0f}us" if base else f"{'-':>10}"
         print(f"{name:<56} {t * 1e6:>8.1f}us {base_text} {speedup} {rate:>6.0f}/s "
               f"{100 * t * rate:>6.2f}%")
