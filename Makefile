@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/percept run
+	$(VENV)/bin/percept run --workers
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
