@@ -24,3 +24,56 @@ def test_built_in_robot_streams_every_device_and_stops_cleanly():
         assert daemon.stop(signal.SIGTERM) == 0
     finally:
         daemon.close()
+
+
+def test_built_in_robot_with_workers_and_its_queryables():
+    import json
+    import os
+    import queue
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    daemon = Proc("run", "--workers", "--listen", endpoint)
+    try:
+        with open_session(BusConfig(listen=(endpoint,)), as_tool=True, wait_s=30) as session:
+            outputs: queue.Queue = queue.Queue()
+            sub = session.declare_subscriber("robot/processing/**", outputs.put)
+            seen: set[str] = set()
+
+            def every_worker_publishes():
+                while not outputs.empty():
+                    seen.add(str(outputs.get().key_expr).split("/")[2])
+                return {"sonar_map", "laser", "odometry", "range_filter"} <= seen
+
+            wait_for(every_worker_publishes, 60, "every worker's output")
+            sub.undeclare()
+            config = [json.loads(r.ok.payload.to_bytes())
+                      for r in session.get("robot/daemon/config", timeout=5) if r.ok]
+            assert config and {d["name"] for d in config[0]["devices"]} == {
+                d.name for d in load_default().devices}
+            status = [json.loads(r.ok.payload.to_bytes())
+                      for r in session.get("robot/processing/sonar_map/status", timeout=5)
+                      if r.ok]
+            assert status and status[0]["processed"] > 0 and status[0]["kind"] == "sonar_map"
+        children = [p for p in os.listdir("/proc") if p.isdigit()
+                    and _parent(p) == daemon.process.pid]
+        assert len(children) >= 4
+        assert daemon.stop(signal.SIGTERM) == 0
+        assert all(not os.path.exists(f"/proc/{p}") or _zombie(p) for p in children)
+    finally:
+        daemon.close()
+
+
+def _parent(pid: str) -> int:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return int(handle.read().rsplit(")", 1)[1].split()[1])
+    except OSError:
+        return -1
+
+
+def _zombie(pid: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
