@@ -83,45 +83,54 @@ class PtyLine:
 
     close = unplug
 
+    # The descriptors are only used under the lock, so an unplug from another thread can never
+    # close one that is in use (and let its number be reused by another device's pty).
+
     def client_baud(self) -> int | None:
         """The line speed the driver set on its end, or None when unplugged or unknown."""
-        slave = self._slave
-        if slave is None:
-            return None
-        try:
-            attrs = termios.tcgetattr(slave)
-        except (termios.error, OSError):
-            return None
+        with self._lock:
+            if self._slave is None:
+                return None
+            try:
+                attrs = termios.tcgetattr(self._slave)
+            except (termios.error, OSError):
+                return None
         return BAUD_CONSTANTS.get(attrs[5])
 
     def write(self, data: bytes) -> int:
         """Send bytes toward the driver now; returns how many the line took."""
-        master = self._master
-        if master is None:
-            return 0
-        try:
-            written = os.write(master, data)
-        except BlockingIOError:
-            written = 0
-        except OSError as exc:
-            if exc.errno in (errno.EIO, errno.EBADF):
+        with self._lock:
+            if self._master is None:
                 return 0
-            raise
+            try:
+                written = os.write(self._master, data)
+            except BlockingIOError:
+                written = 0
+            except OSError as exc:
+                if exc.errno in (errno.EIO, errno.EBADF):
+                    return 0
+                raise
         self.dropped_bytes += len(data) - written
         return written
 
     def read(self, timeout_s: float) -> bytes:
         """Bytes the driver sent, waiting up to ``timeout_s``; b'' on timeout or unplugged."""
-        master = self._master
-        if master is None:
-            time.sleep(max(0.0, timeout_s))
-            return b""
-        try:
-            ready, _, _ = select.select([master], [], [], max(0.0, timeout_s))
-            if not ready:
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            # wait in short slices so that plug and unplug never wait long for the lock
+            step = min(0.01, max(0.0, deadline - time.monotonic()))
+            with self._lock:
+                master = self._master
+                if master is not None:
+                    try:
+                        ready, _, _ = select.select([master], [], [], step)
+                        if ready:
+                            return os.read(master, 4096)
+                    except (BlockingIOError, InterruptedError):
+                        pass
+                    except (OSError, ValueError):
+                        return b""
+            if master is None and step > 0:
+                time.sleep(step)
+            if time.monotonic() >= deadline:
                 return b""
-            return os.read(master, 4096)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except (OSError, ValueError):
-            return b""
