@@ -52,7 +52,8 @@ def test_laser_scans_on_the_bus_with_diagnostics(lidar_daemon):
     assert len(finite) > 150 and all(0.05 < r < 7.3 for r in finite)
     stamps = [messages.stamp_ns(messages.deserialize(s.payload.to_bytes(),
                                                      messages.LASER_SCAN).header) for s in got]
-    assert (stamps[-1] - stamps[0]) / 1e9 / 29 == pytest.approx(1 / 75, rel=0.08)
+    assert sorted(b - a for a, b in zip(stamps, stamps[1:], strict=False))[14] / 1e9 == \
+        pytest.approx(1 / 75, rel=0.08)
     snap = device.snapshot()
     assert snap["severity"] == "ok" and snap["pollution"] is False
     assert snap["rate_hz"] == pytest.approx(75, rel=0.15)

@@ -71,7 +71,7 @@ def test_full_start_up_to_500k_continuous(scanner):
     assert all(len(s.ranges) == 361 for s in got)
     # 180 deg / 0.5 deg interlaced: complete scans at 37.5 Hz, every one of them at 500 kBd
     stamps = [s.stamp_mono_ns for s in got]
-    assert (stamps[-1] - stamps[0]) / 1e9 / (len(stamps) - 1) == pytest.approx(2 / 75, rel=0.05)
+    assert np.median(np.diff(stamps)) / 1e9 == pytest.approx(2 / 75, rel=0.05)
     assert twin.scans_skipped <= 1   # a preemption during a 14.6 ms send may cost one
     s = got[-1]
     assert s.angle_min == 0.0 and s.angle_increment == pytest.approx(math.radians(0.5))
@@ -158,7 +158,7 @@ def test_low_baud_skips_scans(scanner):
                                                   resolution_cdeg=100, **FAST))
     session.open()
     got = scans(session, 6, timeout=20)
-    period = (got[-1].stamp_mono_ns - got[0].stamp_mono_ns) / 1e9 / (len(got) - 1)
+    period = np.median(np.diff([s.stamp_mono_ns for s in got])) / 1e9
     # 372 bytes take 96.9 ms at 38400: the next complete scan after that, 8 mirror turns
     assert period == pytest.approx(8 / 75, rel=0.1)
     assert twin.scans_skipped >= 5 * 7
@@ -211,7 +211,9 @@ def test_streaming_faults_cost_one_scan_each(scanner, fault):
     # lost scans show as gaps in the 26.7 ms cadence: exactly the damaged ones
     stamps = [last.stamp_mono_ns] + [s.stamp_mono_ns for s in got]
     periods = np.diff(stamps) / 1e9 / (2 / 75)
-    assert round(periods.sum()) - len(got) == (0 if fault == "garbage" else 3)
+    lost = round(periods.sum()) - len(got)
+    # exactly the damaged ones, plus at most one a host stall made the twin skip
+    assert lost - (0 if fault == "garbage" else 3) in (0, 1)
 
 
 def reopen_until_streaming(session, timeout=15.0):

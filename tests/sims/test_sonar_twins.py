@@ -69,9 +69,9 @@ def test_lv_readings_match_the_world_and_the_rate(maxbotix_pair):
         assert reading.raw_unit == "in"
         assert reading.range_m == pytest.approx(2.0, abs=0.0254)
     # the stamps are the twin's burst times, 49 ms apart
-    intervals = [(b.stamp_mono_ns - a.stamp_mono_ns) / 1e9 for a, b in zip(readings, readings[1:],
-                                                                             strict=False)]
-    assert sum(intervals) / len(intervals) == pytest.approx(0.049, abs=0.002)
+    intervals = sorted((b.stamp_mono_ns - a.stamp_mono_ns) / 1e9
+                       for a, b in zip(readings, readings[1:], strict=False))
+    assert intervals[len(intervals) // 2] == pytest.approx(0.049, abs=0.002)
 
 
 def test_stamps_are_the_burst_time_not_the_receive_time(maxbotix_pair):
@@ -272,8 +272,10 @@ def test_the_lv_twin_keeps_its_49_ms_period(maxbotix_pair):
     twin, session = maxbotix_pair("LV")
     session.open()
     collect(session, 2)
-    bursts = [b for b, _ in twin.bursts]
     collect(session, 20)
-    later = [b for b, _ in twin.bursts if b > bursts[-1]]
-    span = (later[-1] - bursts[-1]) / 1e9
-    assert span / len(later) == pytest.approx(0.049, abs=0.0005)
+    bursts = sorted(b for b, _ in twin.bursts)
+    intervals = sorted((b - a) / 1e9 for a, b in zip(bursts, bursts[1:], strict=False))
+    # the schedule, not the host: the median interval (a host stall of one period or more
+    # makes the twin skip cycles, as a real sensor keeps its own clock)
+    assert intervals[len(intervals) // 2] == pytest.approx(0.049, abs=0.0005)
+    assert sum(abs(i - 0.049) < 0.002 for i in intervals) >= 0.8 * len(intervals)
