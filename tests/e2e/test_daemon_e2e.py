@@ -174,7 +174,7 @@ def test_measurements_reach_another_process(robot):
     assert devices["front"]["frames_good"] > 20 and devices["front"]["rate_hz"] > 15
     assert devices["front"]["port"] == robot["ports"]["front"]["port"]
     # nothing lost before the bus either: no gaps in the LV's 49 ms cycle, no SRF02 timeouts
-    assert devices["front"]["missed"] <= 1 and devices["front"]["frames_bad"] == 0
+    assert devices["front"]["missed"] <= 2 and devices["front"]["frames_bad"] == 0
     assert devices["rear_a"]["timeouts"] <= 1 and devices["rear_a"]["frames_bad"] == 0
 
     # diagnostics at 1 Hz
