@@ -346,6 +346,11 @@ def cmd_worker(args: argparse.Namespace) -> int:
             log.error("reload refused, keeping the running config: %s", exc)
 
 
+def _add_listen(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--listen", metavar="ENDPOINT",
+                        help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="percept", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -356,8 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="stop after this many seconds")
     run.add_argument("--workers", action="store_true",
                      help="also run the config's [[worker]]s, each in its own process")
-    run.add_argument("--listen", metavar="ENDPOINT",
-                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
+    _add_listen(run)
     run.set_defaults(func=cmd_run)
 
     sim = sub.add_parser("sim", help="serve only the twins, as devices a daemon can open")
@@ -370,24 +374,21 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_argument("--json", action="store_true", help="one JSON object per sample")
     echo.add_argument("--timeout", type=float, help="give up after this many seconds")
     echo.add_argument("--config", help="config whose [bus] to connect to")
-    echo.add_argument("--listen", metavar="ENDPOINT",
-                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
+    _add_listen(echo)
     echo.set_defaults(func=cmd_echo)
 
     status = sub.add_parser("status", help="ask the running daemon for every device's state")
     status.add_argument("--config", help="config whose [bus] to connect to")
     status.add_argument("--json", action="store_true")
     status.add_argument("--timeout", type=float, default=3.0)
-    status.add_argument("--listen", metavar="ENDPOINT",
-                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
+    _add_listen(status)
     status.set_defaults(func=cmd_status)
 
     worker = sub.add_parser("worker", help="run a processing worker on the bus")
-    worker.add_argument("name", help="worker name (see processing.runner.WORKERS)")
+    worker.add_argument("name", help="a [[worker]] name of the config, or a worker kind")
     worker.add_argument("--config", help="config whose [bus] to connect to")
     worker.add_argument("--duration", type=float)
-    worker.add_argument("--listen", metavar="ENDPOINT",
-                     help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
+    _add_listen(worker)
     worker.set_defaults(func=cmd_worker)
     return parser
 

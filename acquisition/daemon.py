@@ -15,6 +15,7 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from acquisition import messages
@@ -179,8 +180,6 @@ class Daemon:
         odometry worker has something to integrate. This is not a device twin: the CAN
         encoder twins (with their own protocol) will replace it.
         """
-        import numpy as np
-
         from acquisition.bus import StreamPublisher
 
         assert self.session is not None

@@ -7,9 +7,11 @@ travels in the Zenoh encoding: ``application/cdr;<pkg>/msg/<Type>``.
 
 from __future__ import annotations
 
+import math
 from functools import cache
 from typing import Any
 
+import numpy as np
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
@@ -158,8 +160,6 @@ def type_hash(msgtype: str) -> str:
 
 def to_plain(message: Any) -> Any:
     """A message as plain Python data (dicts, lists, floats) for JSON or printing."""
-    import numpy as np
-
     if hasattr(message, "__dataclass_fields__"):
         return {name: to_plain(getattr(message, name)) for name in message.__dataclass_fields__
                 if not name.startswith("__") and not name.isupper()}
@@ -174,15 +174,11 @@ def to_plain(message: Any) -> Any:
 
 # --- builders for the standard types workers publish ---------------------------------
 def quaternion_from_yaw(yaw: float) -> Any:
-    import math
-
     return _T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
                                                w=math.cos(yaw / 2))
 
 
 def yaw_from_quaternion(q: Any) -> float:
-    import math
-
     return 2.0 * math.atan2(q.z, q.w)
 
 
@@ -193,8 +189,6 @@ def pose_2d(x: float, y: float, yaw: float) -> Any:
 
 def covariance_6x6(cov3: Any) -> Any:
     """A 3x3 (x, y, yaw) covariance in ROS's row-major 6x6 (x y z roll pitch yaw) layout."""
-    import numpy as np
-
     full = np.zeros((6, 6))
     index = [0, 1, 5]
     full[np.ix_(index, index)] = np.asarray(cov3, dtype=float)
@@ -203,8 +197,6 @@ def covariance_6x6(cov3: Any) -> Any:
 
 def odometry(stamp_ns: int, frame_id: str, child_frame_id: str, x: float, y: float, yaw: float,
              cov3: Any, v: float = 0.0, omega: float = 0.0) -> Any:
-    import numpy as np
-
     twist = _T["geometry_msgs/msg/Twist"](
         linear=_T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
         angular=_T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=omega))
@@ -226,8 +218,6 @@ def pose_with_covariance(stamp_ns: int, frame_id: str, x: float, y: float, yaw: 
 
 def point_cloud_xy(stamp_ns: int, frame_id: str, points: Any) -> Any:
     """PointCloud2 with float32 x, y, z (z = 0) per point, little-endian, unorganised."""
-    import numpy as np
-
     pts = np.zeros((len(points), 3), dtype="<f4")
     if len(points):
         pts[:, :2] = np.asarray(points, dtype=float)[:, :2]
@@ -241,8 +231,6 @@ def point_cloud_xy(stamp_ns: int, frame_id: str, points: Any) -> Any:
 
 def occupancy_grid(stamp_ns: int, frame_id: str, resolution: float, width: int, height: int,
                    origin_x: float, origin_y: float, data: Any) -> Any:
-    import numpy as np
-
     info = _T["nav_msgs/msg/MapMetaData"](
         map_load_time=header(stamp_ns, "").stamp, resolution=resolution, width=width,
         height=height, origin=pose_2d(origin_x, origin_y, 0.0))

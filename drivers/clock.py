@@ -31,12 +31,3 @@ class WallClockMap:
         """Wall-clock nanoseconds for a monotonic timestamp."""
         return mono_ns + self.offset_ns
 
-
-def serial_byte_time_s(baudrate: int, bits_per_byte: int = 10) -> float:
-    """Wire time of one byte in seconds: start bit + data + parity + stop bits at ``baudrate``.
-
-    8N1 = 10 bits, 8N2 = 11 bits, 8E1 = 11 bits.
-    """
-    if baudrate <= 0:
-        raise ValueError(f"baudrate must be positive, got {baudrate}")
-    return bits_per_byte / baudrate

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import random
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -279,7 +279,3 @@ class SickTwin(SerialTwin):
         else:
             self._reply(0xA0, b"\x01")
 
-
-def with_variant(model: SickModel, variant: tuple[int, int]) -> SickModel:
-    """A copy of ``model`` whose factory variant is ``variant`` (for tests)."""
-    return replace(model, variants=(variant, *[v for v in model.variants if v != variant]))

@@ -34,11 +34,12 @@ different revolutions, 1/75 s apart, which a LaserScan cannot express.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -117,7 +118,6 @@ class _Counters:
     retries: int = 0
     timeouts: int = 0
     probes: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
 
 
 class SickSession:
@@ -151,8 +151,8 @@ class SickSession:
                             extra={"naks": c.naks, "retries": c.retries, "probes": c.probes})
 
     def open(self) -> None:
-        self.port.settings = type(self.port.settings)(
-            self.settings.connect_baud, 8, self.port.settings.parity, 1)
+        self.port.settings = dataclasses.replace(
+            self.port.settings, baudrate=self.settings.connect_baud, bytesize=8, stopbits=1)
         self.port.open()
         self.port.discard_input()
         self.framer.reset()

@@ -136,11 +136,8 @@ class MaxbotixDecoder:
 
     def reset(self) -> None:
         """Forget a partial frame (after a timeout or reconnect); it is counted as bad."""
-        if self._in_frame and self._digits:
-            self.stats.bad_frames += 1
-        elif self._in_frame:
-            self.stats.junk_bytes += 1
-        self._restart(False)
+        if self._in_frame:
+            self._abandon()
 
     def bytes_needed(self) -> int:
         """The fewest bytes that could complete the next frame (a read threshold)."""

@@ -216,13 +216,6 @@ class SerialPort:
         except (serial.SerialException, OSError) as exc:
             raise TransportError(f"{self.url}: {_describe(exc)}") from exc
 
-    def reset_input(self) -> None:
-        """Discard bytes received but not yet read."""
-        try:
-            self._require().reset_input_buffer()
-        except (serial.SerialException, OSError) as exc:
-            raise TransportError(f"{self.url}: {_describe(exc)}") from exc
-
     def _require(self) -> serial.SerialBase:
         if self._port is None:
             raise TransportError(f"{self.url}: port is not open")
