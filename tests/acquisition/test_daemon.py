@@ -87,19 +87,23 @@ def test_watchdog_is_fed_only_while_healthy(tmp_path, daemon_factory):
     listener = Socket(path)
     notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "4000000"})
     assert notifier.watchdog_s == 4.0
-    daemon = daemon_factory(config_for(tmp_path, tmp_path / "absent"), notifier)
-    daemon._tick()
-    daemon._tick()
-    sent = listener.drain()
-    assert any("READY=1" in m for m in sent)
-    assert "WATCHDOG=1" in sent   # healthy even though the device is absent: the loop turns
-    daemon.supervisors[0].heartbeat = time.monotonic() - 60   # a stuck supervisor thread
-    assert not daemon.healthy()
-    daemon._tick()
-    sent = listener.drain()
-    assert sent and all("WATCHDOG=1" not in m for m in sent)
-    assert any(m.startswith("STATUS=") for m in sent)
-    listener.sock.close()
+    try:
+        daemon = daemon_factory(config_for(tmp_path, tmp_path / "absent"), notifier)
+        # READY=1 waits for the first attempt to settle (here: the absent device backs off)
+        wait_for(lambda: daemon.devices["front"].state == "BACKOFF", 5, "the first attempt")
+        daemon._tick()
+        daemon._tick()
+        sent = listener.drain()
+        assert any("READY=1" in m for m in sent)
+        assert "WATCHDOG=1" in sent   # healthy though the device is absent: the loop turns
+        daemon.supervisors[0].heartbeat = time.monotonic() - 60   # a stuck supervisor thread
+        assert not daemon.healthy()
+        daemon._tick()
+        sent = listener.drain()
+        assert sent and all("WATCHDOG=1" not in m for m in sent)
+        assert any(m.startswith("STATUS=") for m in sent)
+    finally:
+        listener.sock.close()
 
 
 def test_abstract_notify_socket_names():
