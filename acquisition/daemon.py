@@ -82,7 +82,9 @@ class Daemon:
         self.session = open_session(self.config.bus)
         prefix = self.config.bus.prefix
         for device in self.config.devices:
-            feed = TemperatureFeed(device.params.get("air_temperature_c", 20.0))
+            # sonars: air temperature (speed of sound); PSDs: sensor temperature (dark current)
+            feed = TemperatureFeed(device.params.get(
+                "air_temperature_c", device.params.get("temperature_c", 20.0)))
             self.temperatures[device.name] = feed
             key = get_kind(device.kind).temperature_key(device)
             if key:

@@ -78,6 +78,24 @@ float64[] polygon_x
 float64[] polygon_z
 float64[4] covariance
 """,
+    # one 1-D PSD measurement: electrode currents after background removal, spot centroid
+    "percept_msgs/msg/PsdSpot": """
+uint8 STATUS_OK=0
+uint8 STATUS_NO_SPOT=1
+uint8 STATUS_SATURATED=2
+uint8 STATUS_OFF_DEVICE=3
+std_msgs/Header header
+uint8 status
+bool pulsed
+float64 position
+float64 current1
+float64 current2
+float64 total_current
+float64 background_current
+float32 quality
+float32 distance
+float32 temperature
+""",
 }
 
 
@@ -116,6 +134,7 @@ LANDMARK_BEARINGS = "percept_msgs/msg/LandmarkBearings"
 PROJECTED_OBJECTS = "percept_msgs/msg/ProjectedObjects"
 OBJECT_DISTANCES = "percept_msgs/msg/ObjectDistances"
 TRIANGULATION_UNCERTAINTY = "percept_msgs/msg/TriangulationUncertainty"
+PSD_SPOT = "percept_msgs/msg/PsdSpot"
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3

@@ -28,6 +28,8 @@ KINDS: dict[str, str] = {
     "srf02": "acquisition.kinds.sonar:SRF02",
     "sick_lms": "acquisition.kinds.sick:SICK_LMS",
     "sick_pls": "acquisition.kinds.sick:SICK_PLS",
+    "psd": "acquisition.kinds.psd:PSD",
+    "ir_ranger": "acquisition.kinds.psd:IR_RANGER",
 }
 
 

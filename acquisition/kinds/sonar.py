@@ -18,7 +18,7 @@ from acquisition.registry import Publication, SessionContext, TwinContext, TwinH
 from acquisition.schema import Key
 from drivers.sonar import maxbotix_session, srf02, srf02_session
 from drivers.sonar.maxbotix import MODELS
-from drivers.sonar.reading import RangeReading
+from drivers.reading import RangeReading
 from drivers.transport.serial import SerialPort
 from sims.faults import FaultPlan
 from sims.pty_line import PtyLine

@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 from drivers.session import ChannelStats, Measurement
 from drivers.sonar.maxbotix import MaxbotixDecoder, MaxbotixModel
-from drivers.sonar.reading import RangeReading, RangeStatus
+from drivers.reading import RangeReading, RangeStatus
 from drivers.sonar.sound import compensate
 from drivers.transport.serial import SerialPort, SerialSettings
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from drivers.errors import DeviceTimeout
 from drivers.session import ChannelStats, Measurement
 from drivers.sonar import srf02
-from drivers.sonar.reading import RangeReading, RangeStatus
+from drivers.reading import RangeReading, RangeStatus
 from drivers.sonar.sound import compensate, distance_from_round_trip
 from drivers.transport.serial import SerialPort, SerialSettings
 

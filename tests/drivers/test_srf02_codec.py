@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.sonar import srf02
-from drivers.sonar.reading import RangeStatus
+from drivers.reading import RangeStatus
 from drivers.sonar.sound import round_trip_from_distance
 from drivers.sonar.srf02_session import interpret
 

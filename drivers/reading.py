@@ -1,4 +1,4 @@
-"""The typed output of every ranger driver."""
+"""The typed output of every ranger driver (sonar, infrared)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,158 @@
+"""ADC wiring shared by the ``psd`` and ``ir_ranger`` kinds: config keys, the backend a
+device's keys ask for, and the converter twin that serves it.
+
+``adc = "iio"`` reads a Linux IIO device (``iio_device`` by name, e.g. ``ads1015``, which is
+also the name the kernel gives an ADS1115, or ``iio:deviceN``); ``adc = "ads1115"`` talks to the
+chip register by register on ``i2c_bus``; ``adc = "mcp3008"`` uses ``spi_device``. Devices on
+one converter share one session, which reads them in turn.
+
+A twin serves a **sysroot**: a directory with ``sys/bus/iio/devices`` (a fake IIO tree laid
+out as the kernel lays it out), ``sys/class/gpio`` (emitter lines), and the fake I2C and SPI
+buses registered under ``sim-i2c://<sysroot>/dev/i2c-N`` and
+``sim-spi://<sysroot>/dev/spidevB.C``. The driver finds everything through the same paths it
+uses on a robot, below that root. The I2C and SPI fakes live in the daemon's process (like
+python-can's ``virtual`` bus); the IIO tree is files, so ``percept sim`` serves it to a daemon
+in another process.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from acquisition import schema
+from acquisition.config import Config, DeviceConfig
+from acquisition.errors import ConfigError
+from acquisition.registry import TwinContext
+from acquisition.schema import Key
+from drivers.adc.base import AdcBackend, parse_channel
+
+PGA_FULL_SCALES = (6.144, 4.096, 2.048, 1.024, 0.512, 0.256)
+ADS1115_RATES = (8, 16, 32, 64, 128, 250, 475, 860)
+IIO_ROOT = "/sys/bus/iio/devices"
+
+
+def _spi_spec(value: Any) -> str | None:
+    text = value.removeprefix("/dev/spidev")
+    bus, dot, cs = text.partition(".")
+    return None if dot and bus.isdigit() and cs.isdigit() else \
+        "must be B.C (bus.chip-select) or /dev/spidevB.C"
+
+
+def _i2c_spec(value: Any) -> str | None:
+    text = value.removeprefix("/dev/i2c-")
+    return None if text.isdigit() else "must be a bus number or /dev/i2c-N"
+
+
+ADC_KEYS = (
+    Key("adc", (str,), schema.REQUIRED, "converter backend: iio, ads1115 or mcp3008",
+        schema.one_of("iio", "ads1115", "mcp3008")),
+    Key("iio_device", (str,), "ads1015",
+        "iio: device name (its sysfs name file; the kernel names an ADS1115 ads1015) or "
+        "iio:deviceN"),
+    Key("iio_root", (str,), IIO_ROOT, "iio: the sysfs directory of IIO devices"),
+    Key("iio_dev_dir", (str,), "/dev", "iio: directory of the iio:deviceN character devices"),
+    Key("i2c_bus", (str,), "1", "ads1115: I2C bus number or /dev/i2c-N", _i2c_spec),
+    Key("i2c_address", (int,), 0x48, "ads1115: 0x48-0x4B (ADDR pin to GND, VDD, SDA, SCL)",
+        schema.in_range(0x48, 0x4B)),
+    Key("full_scale_v", (float,), 4.096, "ads1115: PGA full scale [V]",
+        schema.one_of(*PGA_FULL_SCALES)),
+    Key("data_rate_sps", (int,), 860,
+        "ads1115: conversions per second; iio: sampling_frequency to set (0: leave it)",
+        schema.one_of(0, *ADS1115_RATES)),
+    Key("spi_device", (str,), "0.0", "mcp3008: SPI bus.chip-select or /dev/spidevB.C",
+        _spi_spec),
+    Key("spi_speed_hz", (int,), 1_000_000, "mcp3008: SPI clock [Hz] (at most 3.6 MHz at 5 V)",
+        schema.in_range(10_000, 3_600_000)),
+    Key("vref_v", (float,), 3.3, "mcp3008: reference voltage [V]", schema.in_range(0.25, 5.5)),
+)
+
+# keys that must agree between devices sharing one converter
+_SHARED = {"iio": ("iio_root", "iio_dev_dir", "data_rate_sps"),
+           "ads1115": ("full_scale_v", "data_rate_sps"),
+           "mcp3008": ("spi_speed_hz", "vref_v")}
+
+
+def adc_link(device: DeviceConfig) -> str:
+    """The converter a device is wired to: devices with the same link share a session."""
+    q = device.params
+    if q["adc"] == "iio":
+        return f"iio:{q['iio_root']}:{q['iio_device']}"
+    if q["adc"] == "ads1115":
+        return f"i2c:{q['i2c_bus'].removeprefix('/dev/i2c-')}:{q['i2c_address']:#04x}"
+    return f"spi:{q['spi_device'].removeprefix('/dev/spidev')}"
+
+
+def validate_adc(config: Config, devices: Sequence[DeviceConfig],
+                 channel_keys: Callable[[DeviceConfig], list[tuple[str, str]]]) -> None:
+    """Channel names, one kind per converter, shared settings that agree, no pin twice."""
+    by_link: dict[str, list[DeviceConfig]] = {}
+    for device in devices:
+        by_link.setdefault(adc_link(device), []).append(device)
+        for key, channel in channel_keys(device):
+            try:
+                parse_channel(channel)
+            except ValueError as exc:
+                raise ConfigError(config.path, str(exc), device=device.name, key=key) from exc
+    for other in config.devices:
+        if other.kind != devices[0].kind and "adc" in other.params:
+            link = adc_link(other)
+            if link in by_link:
+                raise ConfigError(config.path, f"converter {link} is already used by "
+                                  f"{by_link[link][0].name!r} (kind {devices[0].kind}): one "
+                                  "kind per converter", device=other.name, key="adc")
+    for link, group in by_link.items():
+        first = group[0]
+        used: dict[str, str] = {}
+        for device in group:
+            for key in _SHARED[first.params["adc"]]:
+                if device.params[key] != first.params[key]:
+                    raise ConfigError(config.path, f"{key} differs from {first.name!r} on the "
+                                      f"same converter {link}", device=device.name, key=key)
+            if device.twin != first.twin:
+                raise ConfigError(config.path, f"devices on converter {link} must all be twins "
+                                  "or all be real", device=device.name, key="twin")
+            for key, channel in channel_keys(device):
+                if channel in used:
+                    raise ConfigError(config.path, f"channel {channel} of {link} is already "
+                                      f"used by {used[channel]!r}", device=device.name, key=key)
+                used[channel] = device.name
+
+
+def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
+    """The backend for ``device``; a non-empty ``sysroot`` is a twin's root directory."""
+    q = device.params
+    if q["adc"] == "iio":
+        from drivers.adc.iio import IioAdc
+
+        root, dev_dir = q["iio_root"], q["iio_dev_dir"]
+        if sysroot:
+            root = os.path.join(sysroot, IIO_ROOT.lstrip("/"))
+            dev_dir = os.path.join(sysroot, "dev")
+        return IioAdc(q["iio_device"], iio_root=root, dev_dir=dev_dir,
+                      sampling_frequency=float(q["data_rate_sps"]) or None)
+    if q["adc"] == "ads1115":
+        from drivers.adc.ads1115 import Ads1115Adc
+
+        bus = q["i2c_bus"]
+        if sysroot:
+            bus = f"sim-i2c://{sysroot}/dev/i2c-{bus.removeprefix('/dev/i2c-')}"
+        return Ads1115Adc(bus, q["i2c_address"], full_scale_v=q["full_scale_v"],
+                          data_rate_sps=q["data_rate_sps"] or 860)
+    from drivers.adc.mcp3008 import Mcp3008Adc
+
+    spi = q["spi_device"]
+    if sysroot:
+        spi = f"sim-spi://{sysroot}/dev/spidev{spi.removeprefix('/dev/spidev')}"
+    return Mcp3008Adc(spi, vref_v=q["vref_v"], speed_hz=q["spi_speed_hz"])
+
+
+def in_sysroot(sysroot: str, path: str) -> str:
+    """``path`` as the twin serves it below ``sysroot`` (unchanged without a twin)."""
+    return os.path.join(sysroot, path.lstrip("/")) if sysroot and path else path
+
+
+def twin_sysroot(devices: Sequence[DeviceConfig], ctx: TwinContext) -> str:
+    name = devices[0].name if len(devices) == 1 else "adc-" + "-".join(d.name for d in devices)
+    return os.path.join(ctx.link_dir, name)

@@ -1,0 +1,355 @@
+"""Glue for the PSD rangers: ``kind = "psd"`` (a 1-D PSD on two ADC channels) and
+``kind = "ir_ranger"`` (a Sharp GP2Y0A read as one voltage).
+
+Streams:
+
+* ``psd``: ``spot`` (``percept_msgs/msg/PsdSpot``: position, currents, quality, status) and,
+  when a triangulation geometry is configured (``baseline_m`` > 0), ``range``
+  (``sensor_msgs/msg/Range``, INFRARED, REP 117 encoded).
+* ``ir_ranger``: ``range`` (``sensor_msgs/msg/Range``, INFRARED), one per sensor update.
+
+The converter keys are in :mod:`acquisition.kinds.adc`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.config import Config, DeviceConfig
+from acquisition.errors import ConfigError
+from acquisition.kinds.adc import (
+    ADC_KEYS,
+    adc_link,
+    build_adc,
+    in_sysroot,
+    twin_sysroot,
+    validate_adc,
+)
+from acquisition.registry import Publication, SessionContext, TwinContext, TwinHandle
+from acquisition.schema import Key
+from drivers.gpio import GpioLine
+from drivers.psd.ir_session import IrRangerSession, IrSensor
+from drivers.psd.position import DarkCurrent, Triangulation
+from drivers.psd.psd_session import PsdReading, PsdSensor, PsdSession
+from drivers.psd.sharp import MODELS, SharpCurve
+from sims.world import Pose2D
+
+TEMPERATURE_KEYS = (
+    Key("temperature_c", (float,), 25.0,
+        "sensor temperature [C] for the dark-current correction, until a temperature sample "
+        "arrives"),
+    Key("temperature_key", (str,), "",
+        "Zenoh key of a sensor_msgs/msg/Temperature stream that overrides temperature_c"),
+)
+
+
+def _pair_of_channels(value: Any) -> str | None:
+    if len(value) != 2 or not all(isinstance(v, str) for v in value):
+        return "must be two channel names [electrode 1, electrode 2]"
+    return None
+
+
+PSD_KEYS = (
+    *ADC_KEYS,
+    Key("channels", (list,), ["voltage0", "voltage1"],
+        "ADC channels of electrode 1 and electrode 2 (voltageN, or voltageN-voltageM for a "
+        "differential pair)", _pair_of_channels),
+    Key("length_m", (float,), 0.006, "active length L of the PSD [m] (S3931: 0.006)",
+        schema.positive),
+    Key("transimpedance_ohm", (float,), 470e3,
+        "feedback resistance of each electrode's amplifier [V/A]", schema.positive),
+    Key("dark_current_a", (list,), [0.0, 0.0],
+        "calibrated dark current of electrode 1 and 2 at dark_reference_c [A] (continuous "
+        "mode; the pulsed mode cancels it)", schema.list_of(float, 2)),
+    Key("dark_reference_c", (float,), 25.0, "temperature of the dark-current calibration [C]"),
+    Key("dark_doubling_c", (float,), 6.0,
+        "temperature rise that doubles the dark current [C]", schema.positive),
+    *TEMPERATURE_KEYS,
+    Key("min_signal_a", (float,), 20e-9,
+        "total signal current below which there is no usable spot [A]", schema.positive),
+    Key("good_signal_a", (float,), 1e-6, "total signal current of quality 1 [A]",
+        schema.positive),
+    Key("emitter_gpio", (str,), "",
+        "sysfs GPIO value file of the emitter (e.g. /sys/class/gpio/gpio17/value): "
+        "pulsed background rejection; empty: emitter always on"),
+    Key("emitter_active_low", (bool,), False, "the emitter is on when the line is low"),
+    Key("settle_s", (float,), 0.0002,
+        "wait after switching the emitter [s] (iio adds one conversion period)",
+        schema.in_range(0.0, 0.1)),
+    Key("rate_hz", (float,), 100.0, "measurements per second", schema.in_range(0.1, 1000.0)),
+    Key("baseline_m", (float,), 0.0,
+        "triangulation: emitter-to-lens baseline [m] (0: no ranging)", schema.in_range(0.0, 1.0)),
+    Key("focal_length_m", (float,), 0.025, "triangulation: lens focal length [m]",
+        schema.positive),
+    Key("psd_offset_m", (float,), 0.0033,
+        "triangulation: PSD centre's offset from the lens axis [m]"),
+    Key("field_of_view_deg", (float,), 1.0, "beam angle published in Range [deg]",
+        schema.in_range(0.0, 90.0)),
+    Key("twin_ambient_a", (float,), 0.0, "twin only: ambient light current on the PSD [A]",
+        schema.in_range(0.0, 1e-3)),
+    Key("twin_signal_at_1m_a", (float,), 4e-6,
+        "twin only: photocurrent from a wall 1 m ahead, head on [A]", schema.positive),
+)
+
+IR_KEYS = (
+    *ADC_KEYS,
+    Key("model", (str,), schema.REQUIRED, "GP2Y0A21 (10-80 cm) or GP2Y0A02 (20-150 cm)",
+        schema.one_of(*MODELS)),
+    Key("channel", (str,), "voltage0", "ADC channel of the sensor's output"),
+    Key("table", (list,), [],
+        "per-unit calibration: [[distance m, volts], ...] replacing the datasheet curve"),
+    Key("offset_v", (float,), 0.0, "calibration: subtracted from the output [V]"),
+    Key("gain", (float,), 1.0, "calibration: multiplies the output after the offset",
+        schema.positive),
+    Key("threshold_v", (float,), 0.004,
+        "smallest output step taken as a sensor update [V]", schema.positive),
+    Key("release_factor", (float,), 1.5,
+        "fold-back latch: TOO_NEAR holds until the range exceeds this times min range",
+        schema.in_range(1.0, 5.0)),
+    Key("sample_rate_sps", (float,), 250.0,
+        "ADC samples per second per sensor (several per 38 ms update)",
+        schema.in_range(50.0, 2000.0)),
+    Key("buffered", (bool,), True,
+        "iio: capture through the IIO buffer (kernel-paced and stamped; one sensor per "
+        "converter), else one-shot reads"),
+    Key("field_of_view_deg", (float,), 5.0, "beam angle published in Range [deg]",
+        schema.in_range(0.0, 90.0)),
+)
+
+
+def _mount(device: DeviceConfig) -> Pose2D:
+    x, y, yaw_deg = device.mount
+    return Pose2D.from_degrees(x, y, yaw_deg)
+
+
+def _range_message(device: DeviceConfig, stamp: int, range_m: float, fov_deg: float,
+                   low: float, high: float, variance: float) -> Any:
+    return messages.Range(
+        header=messages.header(stamp, device.frame_id),
+        radiation_type=messages.Range.INFRARED, field_of_view=math.radians(fov_deg),
+        min_range=low, max_range=high, range=range_m, variance=variance)
+
+
+class _AdcKind:
+    name = ""
+    keys: tuple[Key, ...] = ()
+
+    def link_id(self, device: DeviceConfig) -> str:
+        return adc_link(device)
+
+    def temperature_key(self, device: DeviceConfig) -> str:
+        return device.params.get("temperature_key", "")
+
+    def _start_twin(self, devices: Sequence[DeviceConfig], ctx: TwinContext) -> Any:
+        from sims.adc_twin import AdcTwin
+
+        return AdcTwin.for_params(devices[0].params, twin_sysroot(devices, ctx),
+                                  seed=ctx.seed)
+
+
+# --- psd ----------------------------------------------------------------------------------
+class PsdKind(_AdcKind):
+    name = "psd"
+    keys = PSD_KEYS
+
+    def geometry(self, device: DeviceConfig) -> Triangulation | None:
+        q = device.params
+        if q["baseline_m"] <= 0:
+            return None
+        return Triangulation(q["baseline_m"], q["focal_length_m"], q["psd_offset_m"])
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        def channels(device: DeviceConfig) -> list[tuple[str, str]]:
+            return [("channels", c) for c in device.params["channels"]]
+
+        validate_adc(config, devices, channels)
+        by_link: dict[str, list[DeviceConfig]] = {}
+        for device in devices:
+            by_link.setdefault(adc_link(device), []).append(device)
+            q = device.params
+            if q["good_signal_a"] <= q["min_signal_a"]:
+                raise ConfigError(config.path, "must be above min_signal_a",
+                                  device=device.name, key="good_signal_a")
+            geometry = self.geometry(device)
+            if geometry is not None:
+                near, far = geometry.limits(q["length_m"])
+                if not near < far:
+                    raise ConfigError(config.path, "the geometry images no distance onto the "
+                                      "PSD", device=device.name, key="psd_offset_m")
+        for group in by_link.values():
+            self._check_budget(config, group)
+
+    def _check_budget(self, config: Config, group: Sequence[DeviceConfig]) -> None:
+        """Refuse a rate the converter cannot keep: conversions per second needed."""
+        first = group[0].params
+        if first["adc"] != "ads1115":
+            return
+        conversion_s = 1.1 / first["data_rate_sps"]
+        for device in group:
+            q = device.params
+            per_cycle = sum((4 if d.params["emitter_gpio"] else 2) * conversion_s
+                            + (2 * d.params["settle_s"] if d.params["emitter_gpio"] else 0)
+                            for d in group)
+            if per_cycle * q["rate_hz"] > 0.95:
+                raise ConfigError(
+                    config.path, f"{len(group)} PSD(s) on this ADS1115 need "
+                    f"{per_cycle * 1e3:.1f} ms a cycle at {first['data_rate_sps']} SPS: "
+                    f"at most {0.95 / per_cycle:.0f} Hz", device=device.name, key="rate_hz")
+
+    def period_s(self, device: DeviceConfig, link_size: int) -> float:
+        return 1.0 / device.params["rate_hz"]
+
+    def streams(self, device: DeviceConfig) -> dict[str, str]:
+        out = {"spot": messages.PSD_SPOT}
+        if self.geometry(device) is not None:
+            out["range"] = messages.RANGE
+        return out
+
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> PsdSession:
+        adc = build_adc(devices[0], port)
+        sensors = []
+        for device in devices:
+            q = device.params
+            emitter = None
+            if q["emitter_gpio"]:
+                emitter = GpioLine(in_sysroot(port, q["emitter_gpio"]), q["emitter_active_low"])
+            sensors.append(PsdSensor(
+                device.name, q["channels"][0], q["channels"][1], q["length_m"],
+                q["transimpedance_ohm"],
+                DarkCurrent(*q["dark_current_a"], q["dark_reference_c"], q["dark_doubling_c"]),
+                q["min_signal_a"], q["good_signal_a"], self.geometry(device), emitter,
+                ctx.temperature_c(device.name)))
+        settle = devices[0].params["settle_s"]
+        if devices[0].params["adc"] == "iio":
+            # the kernel's ads1015 driver converts continuously: wait out one conversion
+            settle += 1.1 / max(devices[0].params["data_rate_sps"] or 128, 1)
+        return PsdSession(adc, sensors, devices[0].params["rate_hz"], settle, stop=ctx.stop)
+
+    def to_publications(self, device: DeviceConfig, value: PsdReading,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
+        stamp = to_wall_ns(value.stamp_mono_ns)
+        spot = messages.TYPESTORE.types[messages.PSD_SPOT](
+            header=messages.header(stamp, device.frame_id), status=int(value.status),
+            pulsed=value.pulsed, position=value.position_m, current1=value.current1_a,
+            current2=value.current2_a, total_current=value.total_current_a,
+            background_current=value.background_a, quality=value.quality,
+            distance=value.range_m, temperature=value.temperature_c)
+        out = [Publication("spot", messages.PSD_SPOT, spot, stamp)]
+        geometry = self.geometry(device)
+        if geometry is not None:
+            q = device.params
+            near, far = geometry.limits(q["length_m"])
+            variance = 0.0
+            if value.range_status is not None and math.isfinite(value.range_m):
+                # position noise ~ L dI/I0; take 1:10^4 of L at quality 1, scaled by 1/quality
+                sigma_x = q["length_m"] * 1e-4 / max(value.quality, 0.05)
+                variance = geometry.resolution(value.range_m, sigma_x) ** 2
+            out.append(Publication("range", messages.RANGE, _range_message(
+                device, stamp, value.range_m, q["field_of_view_deg"], near, min(far, 1e3),
+                variance), stamp))
+        return out
+
+    def status_fields(self, device: DeviceConfig, value: PsdReading) -> dict[str, Any]:
+        return {"psd_status": value.status.name, "quality": round(value.quality, 3),
+                "total_current_a": value.total_current_a, "background_a": value.background_a}
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.psd_physics import PsdHead
+
+        twin = self._start_twin(devices, ctx)
+        for index, device in enumerate(devices):
+            q = device.params
+            geometry = self.geometry(device) or Triangulation(0.08, 0.025,
+                                                             q["length_m"] * 0.55)
+            emitter_on: Callable[[], bool] = lambda: True   # noqa: E731
+            if q["emitter_gpio"]:
+                emitter_on = twin.add_gpio(q["emitter_gpio"], q["emitter_active_low"])
+            head = PsdHead(
+                ctx.world, _mount(device), geometry, length_m=q["length_m"],
+                transimpedance_ohm=q["transimpedance_ohm"],
+                signal_at_1m_a=q["twin_signal_at_1m_a"], ambient_a=q["twin_ambient_a"],
+                dark=DarkCurrent(*q["dark_current_a"], q["dark_reference_c"],
+                                 q["dark_doubling_c"]),
+                temperature_c=lambda: ctx.world.air_temperature_c,
+                emitter_on=emitter_on, start_mono_ns=ctx.clock.start_mono_ns,
+                seed=ctx.seed * 31 + index)
+            for electrode, channel in ((1, q["channels"][0]), (2, q["channels"][1])):
+                twin.connect(channel, head.source(electrode))
+        return TwinHandle(tuple(d.name for d in devices), twin.sysroot, twin)
+
+
+# --- ir_ranger ------------------------------------------------------------------------------
+class IrRangerKind(_AdcKind):
+    name = "ir_ranger"
+    keys = IR_KEYS
+
+    def curve(self, device: DeviceConfig) -> SharpCurve:
+        table = device.params["table"]
+        model = MODELS[device.params["model"]]
+        if not table:
+            return SharpCurve(model.curve)
+        return SharpCurve(tuple((float(d), float(v)) for d, v in table))
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        validate_adc(config, devices, lambda d: [("channel", d.params["channel"])])
+        for device in devices:
+            table = device.params["table"]
+            try:
+                if table and not all(isinstance(row, list) and len(row) == 2 for row in table):
+                    raise ValueError("must be [[distance m, volts], ...] pairs")
+                self.curve(device)
+            except (ValueError, TypeError) as exc:
+                raise ConfigError(config.path, str(exc), device=device.name,
+                                  key="table") from exc
+
+    def period_s(self, device: DeviceConfig, link_size: int) -> float:
+        return MODELS[device.params["model"]].update_period_s
+
+    def streams(self, device: DeviceConfig) -> dict[str, str]:
+        return {"range": messages.RANGE}
+
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> IrRangerSession:
+        adc = build_adc(devices[0], port)
+        sensors = [IrSensor(d.name, d.params["channel"], MODELS[d.params["model"]],
+                            self.curve(d), d.params["offset_v"], d.params["gain"],
+                            d.params["threshold_v"], d.params["release_factor"])
+                   for d in devices]
+        q = devices[0].params
+        stream = q["adc"] == "iio" and q["buffered"] and len(devices) == 1
+        return IrRangerSession(adc, sensors, q["sample_rate_sps"], stream=stream,
+                               stop=ctx.stop)
+
+    def to_publications(self, device: DeviceConfig, value: Any,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
+        model = MODELS[device.params["model"]]
+        stamp = to_wall_ns(value.stamp_mono_ns)
+        variance = (model.noise_rel * 1.2 * value.range_m) ** 2 \
+            if math.isfinite(value.range_m) else 0.0
+        message = _range_message(device, stamp, value.range_m,
+                                 device.params["field_of_view_deg"], model.min_range_m,
+                                 model.max_range_m, variance)
+        return [Publication("range", messages.RANGE, message, stamp)]
+
+    def status_fields(self, device: DeviceConfig, value: Any) -> dict[str, Any]:
+        return {"volts": round(value.volts, 4), "range_status": value.status.value}
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.psd_physics import SharpRanger
+
+        twin = self._start_twin(devices, ctx)
+        for index, device in enumerate(devices):
+            ranger = SharpRanger(ctx.world, _mount(device), MODELS[device.params["model"]],
+                                 ctx.clock.start_mono_ns, seed=ctx.seed * 31 + index)
+            twin.connect(device.params["channel"], ranger.volts)
+        return TwinHandle(tuple(d.name for d in devices), twin.sysroot, twin)
+
+
+PSD = PsdKind()
+IR_RANGER = IrRangerKind()

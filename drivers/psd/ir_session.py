@@ -1,0 +1,143 @@
+"""Sharp GP2Y0A session: integrated PSD rangers read as one voltage each.
+
+The converter samples each sensor's output ``sample_rate_sps`` times a second, faster than
+the sensor updates (every 38.3 +- 9.6 ms), and :class:`~drivers.psd.sharp.UpdateDetector`
+turns the samples into one reading per sensor update, so a held value is never published
+twice as if it were new. With a streaming backend (IIO buffer) and one sensor the kernel
+paces and stamps the samples; otherwise the session reads on its own schedule.
+
+Volts are corrected per unit as ``(v - offset_v) * gain`` before the curve (a per-unit table
+replaces the datasheet curve). A saturated sample is no output of the sensor (a short, a
+wrong full scale): the session publishes an INVALID reading at most once per update period
+while it lasts and counts it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from drivers.adc.base import AdcBackend, AdcSample
+from drivers.psd.sharp import FoldbackLatch, SharpCurve, SharpModel, UpdateDetector
+from drivers.reading import RangeStatus
+from drivers.session import ChannelStats, Measurement
+
+
+@dataclass(frozen=True)
+class IrSensor:
+    name: str
+    channel: str
+    model: SharpModel
+    curve: SharpCurve
+    offset_v: float = 0.0
+    gain: float = 1.0
+    threshold_v: float = 0.004
+    release_factor: float = 1.5
+
+
+@dataclass(frozen=True)
+class IrReading:
+    """One sensor update: REP 117 range [m], its status, the corrected output [V]."""
+
+    range_m: float
+    status: RangeStatus
+    volts: float
+    inferred: bool          # the update was placed on the sensor's clock, not seen
+    stamp_mono_ns: int      # middle of the measuring cycle that produced it
+    receive_mono_ns: int
+
+
+@dataclass
+class _Track:
+    sensor: IrSensor
+    detector: UpdateDetector
+    latch: FoldbackLatch
+    stats: ChannelStats = field(default_factory=lambda: ChannelStats(
+        extra={"saturated": 0, "glitches": 0, "updates_seen": 0, "updates_inferred": 0}))
+    last_invalid_ns: int = 0
+
+
+class IrRangerSession:
+    """All Sharp rangers on one converter."""
+
+    def __init__(self, adc: AdcBackend, sensors: Sequence[IrSensor], sample_rate_sps: float,
+                 stream: bool = False, stop: threading.Event | None = None) -> None:
+        self.adc = adc
+        self.channels = tuple(s.name for s in sensors)
+        self.sample_ns = int(1e9 / sample_rate_sps)
+        self.sample_rate_sps = sample_rate_sps
+        self.stream = stream and len(sensors) == 1 and hasattr(adc, "start_stream")
+        self.stop = stop or threading.Event()
+        self.tracks = {s.channel: _Track(
+            s, UpdateDetector(s.model.update_period_s, s.model.update_tolerance_s,
+                              s.threshold_v),
+            FoldbackLatch(s.model, s.curve, s.release_factor)) for s in sensors}
+        self._by_name = {t.sensor.name: t for t in self.tracks.values()}
+        self._next_ns = 0
+
+    def open(self) -> None:
+        self.adc.open()
+        for track in self.tracks.values():
+            track.detector.reset()
+        if self.stream:
+            try:
+                self.adc.start_stream(tuple(self.tracks), self.sample_rate_sps)
+            except Exception:
+                self.adc.close()
+                raise
+        self._next_ns = time.monotonic_ns()
+
+    def close(self) -> None:
+        self.adc.close()
+
+    def stats(self, channel: str) -> ChannelStats:
+        track = self._by_name[channel]
+        d = track.detector
+        track.stats.extra.update(glitches=d.glitches, updates_seen=d.detected,
+                                 updates_inferred=d.inferred)
+        return track.stats
+
+    def poll(self) -> list[Measurement]:
+        if self.stream:
+            samples = self.adc.read_stream(0.1)
+        else:
+            wait_ns = self._next_ns - time.monotonic_ns()
+            if wait_ns > 0 and self.stop.wait(wait_ns / 1e9):
+                return []
+            samples = [self.adc.read(channel) for channel in self.tracks]
+            self._next_ns += self.sample_ns
+            if time.monotonic_ns() - self._next_ns > 10 * self.sample_ns:
+                self._next_ns = time.monotonic_ns()   # far behind: restart the schedule
+        out: list[Measurement] = []
+        for sample in samples:
+            track = self.tracks.get(sample.channel)
+            if track is not None:
+                out.extend(self._feed(track, sample))
+        return out
+
+    def _feed(self, track: _Track, sample: AdcSample) -> list[Measurement]:
+        sensor = track.sensor
+        receive = time.monotonic_ns()
+        if sample.saturated:
+            track.stats.extra["saturated"] += 1
+            track.detector.reset()
+            if sample.stamp_mono_ns - track.last_invalid_ns < track.detector.nominal_ns:
+                return []
+            track.last_invalid_ns = sample.stamp_mono_ns
+            track.stats.bad_frames += 1
+            return [Measurement(sensor.name, IrReading(
+                math.nan, RangeStatus.INVALID, sample.volts, False, sample.stamp_mono_ns,
+                receive))]
+        volts = (sample.volts - sensor.offset_v) * sensor.gain
+        out = []
+        half_period = track.detector.period_ns // 2
+        for update in track.detector.feed(volts, sample.stamp_mono_ns):
+            interpreted = track.latch.interpret(update.volts)
+            track.stats.frames += 1
+            out.append(Measurement(sensor.name, IrReading(
+                interpreted.range_m, interpreted.status, update.volts, update.inferred,
+                update.change_mono_ns - half_period, receive)))
+        return out
