@@ -2,7 +2,9 @@
 
 :class:`FakeSMBus` hosts devices by 7-bit address and speaks for the adapter: every smbus2
 call is one transaction, turned into the messages a real adapter puts on the wire (a pointer
-write, then a read after a repeated start) and handed to the device at that address. SMBus
+write, then a read after a repeated start) and handed to the device at that address when the
+message's last bit has crossed the wire at ``clock_hz`` (100 kHz by default, the Raspberry
+Pi's; 9 bits per byte plus START, repeated START and STOP; 0 = no wire time). SMBus
 word transfers send the **low byte first**, as the SMBus specification defines, so a driver
 that reads the ADS1115's big-endian registers with ``read_word_data`` sees them swapped, as it
 would on hardware. An address nobody answers raises ``OSError(EREMOTEIO)``: that is what the
@@ -82,8 +84,9 @@ class I2CMessage:
 class _Adapter:
     """The state every handle of one fake bus shares."""
 
-    def __init__(self, nack_errno: int) -> None:
+    def __init__(self, nack_errno: int, clock_hz: int) -> None:
         self.lock = threading.RLock()
+        self.clock_hz = clock_hz
         self.devices: dict[int, I2CDevice] = {}
         self.nack_errno = nack_errno
         self.pending_nacks = 0
@@ -115,6 +118,16 @@ def published_buses() -> tuple[str, ...]:
 register_i2c_handler(SCHEME, _open_published)
 
 
+def wait_until_ns(deadline_ns: int) -> None:
+    """Block until CLOCK_MONOTONIC reaches ``deadline_ns``: sleep the bulk, spin the rest
+    (``time.sleep`` overshoots by ~50-100 us, more than a byte at 100 kHz)."""
+    remaining = deadline_ns - time.monotonic_ns()
+    if remaining > 1_000_000:
+        time.sleep((remaining - 500_000) / 1e9)
+    while time.monotonic_ns() < deadline_ns:
+        pass
+
+
 def _check_byte(value: int, what: str) -> int:
     if not isinstance(value, int) or not 0 <= value <= 0xFF:
         raise ValueError(f"{what} must be a byte 0..255, got {value!r}")
@@ -128,14 +141,20 @@ class FakeSMBus:
     :meth:`publish` are its; :meth:`client` hands out further handles (what ``sim-i2c://``
     opens) whose ``close`` closes only themselves. Closing the owner removes the adapter:
     handles still open then fail with ``ENODEV``, like a USB-I2C adapter unplugged.
+
+    ``clock_hz``: SCL frequency; each call blocks for its wire time (a 2-byte register read
+    with its pointer write is 48 bits: 480 us at 100 kHz). ``nack_errno``: what an address
+    nobody acknowledges raises (EREMOTEIO as i2c-bcm2835, or ENXIO).
     """
 
-    def __init__(self, nack_errno: int = errno.EREMOTEIO, *, _adapter: _Adapter | None = None,
-                 ) -> None:
-        self._adapter = _adapter or _Adapter(nack_errno)
+    def __init__(self, nack_errno: int = errno.EREMOTEIO, clock_hz: int = 100_000, *,
+                 _adapter: _Adapter | None = None) -> None:
+        if clock_hz < 0:
+            raise ValueError(f"clock_hz must be >= 0 (0: no wire time), got {clock_hz}")
+        self._adapter = _adapter or _Adapter(nack_errno, clock_hz)
         self._owner = _adapter is None
         self._closed = False
-        self._published_as: str | None = None
+        self._published_as: set[str] = set()
 
     # the owner's side: wiring and faults
 
@@ -179,13 +198,14 @@ class FakeSMBus:
             if name in _published:
                 raise ValueError(f"{SCHEME}://{name} is already published")
             _published[name] = self
-        self._published_as = name
+        self._published_as.add(name)
         return f"{SCHEME}://{name}"
 
     def unpublish(self) -> None:
-        name, self._published_as = self._published_as, None
-        if name is not None:
-            with _published_lock:
+        """Stop serving every name this bus was published under."""
+        names, self._published_as = self._published_as, set()
+        with _published_lock:
+            for name in names:
                 _published.pop(name, None)
 
     def close(self) -> None:
@@ -250,59 +270,72 @@ class FakeSMBus:
 
     def i2c_rdwr(self, *i2c_msgs: object) -> None:
         """smbus2 ``i2c_msg`` objects: writes sent, reads filled in, one transaction."""
-        with self._adapter.lock:
-            self._begin()
-            for msg in i2c_msgs:
-                address = msg.addr  # type: ignore[attr-defined]
-                device = self._device(address)
-                if msg.flags & I2C_M_RD:  # type: ignore[attr-defined]
-                    data = bytes(device.i2c_read(msg.len))  # type: ignore[attr-defined]
-                    ctypes.memmove(msg.buf, data, len(data))  # type: ignore[attr-defined]
-                    self._adapter.transcript.append(I2CMessage(address, True, data))
-                else:
-                    data = bytes(msg)  # type: ignore[call-overload]
-                    device.i2c_write(data)
-                    self._adapter.transcript.append(I2CMessage(address, False, data))
+        plan: list[tuple[int, bytes | int]] = []
+        for msg in i2c_msgs:
+            address = msg.addr  # type: ignore[attr-defined]
+            if msg.flags & I2C_M_RD:  # type: ignore[attr-defined]
+                plan.append((address, msg.len))  # type: ignore[attr-defined]
+            else:
+                plan.append((address, bytes(msg)))  # type: ignore[call-overload]
+        results = self._run(plan)
+        for msg, data in zip(i2c_msgs, results, strict=True):
+            if data is not None:
+                ctypes.memmove(msg.buf, data, len(data))  # type: ignore[attr-defined]
 
     # internals
 
-    def _begin(self) -> None:
-        adapter = self._adapter
-        if self._closed:
-            raise OSError(errno.EBADF, "I2C bus handle is closed")
-        if adapter.removed:
-            raise OSError(errno.ENODEV, "I2C adapter removed")
-        adapter.transactions += 1
-        if adapter.pending_nacks > 0:
-            adapter.pending_nacks -= 1
-            raise OSError(adapter.nack_errno, errno.errorcode[adapter.nack_errno] + " (NACK)")
-
-    def _device(self, address: int) -> I2CDevice:
-        device = self._adapter.devices.get(address)
-        if device is None:
-            code = self._adapter.nack_errno
-            raise OSError(code, f"{errno.errorcode[code]}: no ACK from {address:#04x}")
-        return device
-
     def _transaction(self, address: int, write: bytes | None, read_length: int) -> bytes:
         """A write (if any), then a read of ``read_length`` after a repeated start."""
-        with self._adapter.lock:
-            self._begin()
-            if address == GENERAL_CALL and write is not None:
-                return self._general_call(write)
-            device = self._device(address)
-            transcript = self._adapter.transcript
-            if write is not None:
-                device.i2c_write(write)
-                transcript.append(I2CMessage(address, False, write))
-            if read_length == 0:
-                return b""
-            data = bytes(device.i2c_read(read_length))
-            transcript.append(I2CMessage(address, True, data))
-            return data
+        plan: list[tuple[int, bytes | int]] = []
+        if write is not None:
+            plan.append((address, write))
+        if read_length:
+            plan.append((address, read_length))
+        results = self._run(plan)
+        return (results[-1] or b"") if results else b""
 
-    def _general_call(self, write: bytes) -> bytes:
-        self._adapter.transcript.append(I2CMessage(GENERAL_CALL, False, write))
+    def _run(self, plan: list[tuple[int, bytes | int]]) -> list[bytes | None]:
+        """One transaction: each message (address, bytes to write or a length to read) is
+        delivered when its last bit has gone over the wire. Returns what each read got."""
+        adapter = self._adapter
+        with adapter.lock:
+            started = time.monotonic_ns()
+            bits = 1                                            # START
+            if self._closed:
+                raise OSError(errno.EBADF, "I2C bus handle is closed")
+            if adapter.removed:
+                raise OSError(errno.ENODEV, "I2C adapter removed")
+            adapter.transactions += 1
+            results: list[bytes | None] = []
+            for address, what in plan:
+                length = what if isinstance(what, int) else len(what)
+                general_call = address == GENERAL_CALL and not isinstance(what, int)
+                if adapter.pending_nacks > 0 or (address not in adapter.devices
+                                                 and not general_call):
+                    self._pace(started, bits + 10)              # the address byte, NACKed
+                    adapter.pending_nacks = max(0, adapter.pending_nacks - 1)
+                    code = adapter.nack_errno
+                    raise OSError(code, f"{errno.errorcode[code]}: no ACK from {address:#04x}")
+                bits += 10 + 9 * length                         # address + data, Sr or STOP
+                self._pace(started, bits)
+                if isinstance(what, int):
+                    data = bytes(adapter.devices[address].i2c_read(what))
+                    adapter.transcript.append(I2CMessage(address, True, data))
+                    results.append(data)
+                    continue
+                adapter.transcript.append(I2CMessage(address, False, what))
+                if general_call:
+                    self._general_call(what)
+                else:
+                    adapter.devices[address].i2c_write(what)
+                results.append(None)
+            return results
+
+    def _pace(self, started_ns: int, bits: int) -> None:
+        if self._adapter.clock_hz:
+            wait_until_ns(started_ns + round(bits * 1e9 / self._adapter.clock_hz))
+
+    def _general_call(self, write: bytes) -> None:
         resettable = [d for d in self._adapter.devices.values() if hasattr(d, "reset")]
         if not resettable:
             code = self._adapter.nack_errno
@@ -310,7 +343,6 @@ class FakeSMBus:
         if write == bytes([GENERAL_CALL_RESET]):
             for device in resettable:
                 device.reset()  # type: ignore[attr-defined]
-        return b""
 
 
 # --- the ADS1115 ----------------------------------------------------------------------------
@@ -352,6 +384,7 @@ class EmulatedAds1115:
         self._lock = threading.RLock()
         self._hung = False
         self.conversions = 0          # completed, for tests
+        self.last_end_ns: int | None = None   # when the latest code was sampled
         self.reset()
 
     # faults and inspection
@@ -484,3 +517,4 @@ class EmulatedAds1115:
         low = 0 if negative is None else codec.RAW_MIN
         self._code = max(low, min(codec.RAW_MAX, code))
         self.conversions += 1
+        self.last_end_ns = end_ns

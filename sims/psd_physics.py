@@ -20,8 +20,10 @@ only the pulsed scheme (emitter off/on pairs) cancels it.
 
 **Sharp ranger**: the output is updated every ``period`` (per unit, within 38.3 +- 9.6 ms)
 and held; each update is the curve's voltage (fold-back included) at the distance measured
-half a period before the change, times ``1 + N(0, noise_rel)``; a short glitch follows each
-change. Until the first measurement (about 50 ms after power-up) the output is near 0 V.
+half a period before the change, times ``1 + N(0, noise_rel)``, plus 3 mV of ripple; with
+nothing within twice the range the output bottoms out at the curve's value there; a short
+glitch follows each change. Until the first measurement (about 50 ms after power-up) the
+output is near 0 V.
 
 Units: metres, amperes, volts, seconds; times in CLOCK_MONOTONIC nanoseconds.
 """
@@ -119,6 +121,7 @@ class SharpRanger:
     STARTUP_S = 0.050
     GLITCH_S = 0.0005
     GLITCH_V = 0.15
+    NOISE_V = 0.003   # output ripple, volts RMS, on top of the relative noise
 
     def __init__(self, world: World, mount: Pose2D, model: SharpModel, start_mono_ns: int,
                  seed: int = 0, period_s: float | None = None, noise_rel: float | None = None,
@@ -161,9 +164,12 @@ class SharpRanger:
         if value is None:
             measured_at = max(self.change_time_s(k) - self.period_s / 2, 0.0)
             distance = self.true_distance(measured_at)
-            clean = model_voltage(self.model, self.curve, min(distance, 50.0))
+            # nothing within twice the range: the output bottoms out (no reflection to see)
+            clean = model_voltage(self.model, self.curve, min(distance,
+                                                              2 * self.model.max_range_m))
             rng = random.Random(self.seed * 1_000_003 + k)
-            value = clean * (1.0 + rng.gauss(0.0, self.noise_rel))
+            value = clean * (1.0 + rng.gauss(0.0, self.noise_rel)) + rng.gauss(0.0,
+                                                                                self.NOISE_V)
             if len(self._cache) > 64:
                 self._cache.clear()
             self._cache[k] = value

@@ -56,6 +56,10 @@ ADC_KEYS = (
     Key("i2c_bus", (str,), "1", "ads1115: I2C bus number or /dev/i2c-N", _i2c_spec),
     Key("i2c_address", (int,), 0x48, "ads1115: 0x48-0x4B (ADDR pin to GND, VDD, SDA, SCL)",
         schema.in_range(0x48, 0x4B)),
+    Key("i2c_clock_hz", (int,), 400_000,
+        "ads1115: the bus clock the device tree sets (Raspberry Pi: 100000 unless "
+        "dtparam=i2c_arm_baudrate=400000); the rate check and the twin use it",
+        schema.one_of(100_000, 400_000, 1_000_000)),
     Key("full_scale_v", (float,), 4.096, "ads1115: PGA full scale [V]",
         schema.one_of(*PGA_FULL_SCALES)),
     Key("data_rate_sps", (int,), 860,
@@ -70,7 +74,7 @@ ADC_KEYS = (
 
 # keys that must agree between devices sharing one converter
 _SHARED = {"iio": ("iio_root", "iio_dev_dir", "data_rate_sps"),
-           "ads1115": ("full_scale_v", "data_rate_sps"),
+           "ads1115": ("full_scale_v", "data_rate_sps", "i2c_clock_hz"),
            "mcp3008": ("spi_speed_hz", "vref_v")}
 
 
@@ -146,6 +150,16 @@ def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
     if sysroot:
         spi = f"sim-spi://{sysroot}/dev/spidev{spi.removeprefix('/dev/spidev')}"
     return Mcp3008Adc(spi, vref_v=q["vref_v"], speed_hz=q["spi_speed_hz"])
+
+
+# One single-shot read on the wire: config write (4 bytes), a status poll and the result read
+# (pointer write + 2-byte read each), with starts, stops and ACKs: about 134 clock periods.
+ADS1115_READ_BITS = 134
+
+
+def ads1115_read_s(params: Any) -> float:
+    """Time one single-shot ADS1115 read takes [s]: conversion + 10 % and the bus traffic."""
+    return 1.1 / params["data_rate_sps"] + ADS1115_READ_BITS / params["i2c_clock_hz"]
 
 
 def in_sysroot(sysroot: str, path: str) -> str:

@@ -23,6 +23,7 @@ from acquisition.errors import ConfigError
 from acquisition.kinds.adc import (
     ADC_KEYS,
     adc_link,
+    ads1115_read_s,
     build_adc,
     in_sysroot,
     twin_sysroot,
@@ -187,7 +188,7 @@ class PsdKind(_AdcKind):
         first = group[0].params
         if first["adc"] != "ads1115":
             return
-        conversion_s = 1.1 / first["data_rate_sps"]
+        conversion_s = ads1115_read_s(first)
         for device in group:
             q = device.params
             per_cycle = sum((4 if d.params["emitter_gpio"] else 2) * conversion_s
@@ -196,7 +197,8 @@ class PsdKind(_AdcKind):
             if per_cycle * q["rate_hz"] > 0.95:
                 raise ConfigError(
                     config.path, f"{len(group)} PSD(s) on this ADS1115 need "
-                    f"{per_cycle * 1e3:.1f} ms a cycle at {first['data_rate_sps']} SPS: "
+                    f"{per_cycle * 1e3:.1f} ms a cycle at {first['data_rate_sps']} SPS and "
+                    f"{first['i2c_clock_hz'] // 1000} kHz: "
                     f"at most {0.95 / per_cycle:.0f} Hz", device=device.name, key="rate_hz")
 
     def period_s(self, device: DeviceConfig, link_size: int) -> float:

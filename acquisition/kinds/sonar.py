@@ -16,9 +16,9 @@ from acquisition.config import Config, DeviceConfig
 from acquisition.errors import ConfigError
 from acquisition.registry import Publication, SessionContext, TwinContext, TwinHandle
 from acquisition.schema import Key
+from drivers.reading import RangeReading
 from drivers.sonar import maxbotix_session, srf02, srf02_session
 from drivers.sonar.maxbotix import MODELS
-from drivers.reading import RangeReading
 from drivers.transport.serial import SerialPort
 from sims.faults import FaultPlan
 from sims.pty_line import PtyLine

@@ -236,7 +236,8 @@ class Ads1115Adc:
 
     Stamp: the end of the conversion, estimated as the middle of the interval allowed both by
     the polls (after the last busy one began, before the idle one returned) and by the
-    oscillator tolerance (write + 0.9/DR .. write + 1.1/DR): +-10 % of a period at worst.
+    oscillator tolerance (start + 0.9/DR .. start + 1.1/DR, the start being the return of
+    the config write): +-10 % of a period at worst.
     The code is the average of the input over that last period (delta-sigma).
 
     Single-ended codes are 0..0x7FFF (``raw_min`` 0): a real chip may return a few negative
@@ -366,9 +367,11 @@ class Ads1115Adc:
 
     def _estimate_end(self, t_write: int, t_written: int, last_busy: int | None,
                       idle_seen: int) -> int:
+        # The conversion starts at the write's last ACK, just before the call returns: take
+        # t_written as the start (the STOP bit and the syscall's return come after it).
         poll_lo = t_write if last_busy is None else last_busy
         poll_hi = idle_seen
-        low = max(poll_lo, t_write + round(self._period_ns * (1 - CLOCK_TOLERANCE)))
+        low = max(poll_lo, t_written + round(self._period_ns * (1 - CLOCK_TOLERANCE)))
         high = min(poll_hi, t_written + round(self._period_ns * (1 + CLOCK_TOLERANCE)))
         if low > high:    # the polls contradict the datasheet tolerance: trust the polls
             low, high = poll_lo, poll_hi

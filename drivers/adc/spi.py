@@ -65,10 +65,7 @@ def open_spi_device(spec: str, speed_hz: int, mode: int = 0) -> SpiDevice:
         raise ValueError(f"SPI mode must be 0..3, got {mode}")
     if speed_hz <= 0:
         raise ValueError(f"SPI clock must be positive, got {speed_hz} Hz")
-    if "://" in spec:
-        device = _open_url(spec)
-    else:
-        device = _open_spidev(spec)
+    device = _open_url(spec) if "://" in spec else _open_spidev(spec)
     try:
         device.max_speed_hz = speed_hz
         device.mode = mode

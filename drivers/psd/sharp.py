@@ -26,7 +26,8 @@ with each other and differ from the held level by more than ``threshold_v`` (a l
 sample is a transition glitch, counted and dropped). An update whose new value equals the old
 one within the threshold cannot be seen; when no change has been seen for ``1.5`` periods
 the detector infers the update at the last one plus the estimated period (the sensor does
-update on that clock) and counts it as inferred.
+update on that clock) and counts it as inferred; an output steady since start is placed on
+that clock from the first sample.
 
 Decision: a reading's stamp is the output change minus half an update period, the middle of
 the measuring cycle that produced it (Sharp's timing chart shows the output updated at the end
@@ -192,6 +193,7 @@ class UpdateDetector:
         self.confirm = max(1, confirm)
         self.level: float | None = None
         self.last_update_ns: int | None = None
+        self._first_ns: int | None = None
         self._previous_ns: int | None = None
         self._candidate: list[tuple[float, int]] = []
         self._candidate_start_ns = 0
@@ -210,6 +212,7 @@ class UpdateDetector:
     def reset(self) -> None:
         self.level = None
         self.last_update_ns = None
+        self._first_ns = None
         self._previous_ns = None
         self._candidate.clear()
 
@@ -220,6 +223,7 @@ class UpdateDetector:
         if self.level is None:
             # First sample after start: the level is known, the update phase is not.
             self.level = volts
+            self._first_ns = mono_ns
             return out
         if abs(volts - self.level) <= self.threshold_v:
             if self._candidate:
@@ -245,9 +249,15 @@ class UpdateDetector:
     def _infer(self, now_ns: int) -> list[SensorUpdate]:
         """Updates that must have happened (unseen) before ``now_ns``."""
         out: list[SensorUpdate] = []
-        if self.last_update_ns is None or self.level is None:
+        if self.level is None:
             return out
         period = self.period_ns
+        if self.last_update_ns is None:
+            # No change seen since start (a steady output): the phase is unknown, so the
+            # updates are placed on the sensor's clock from the first sample.
+            if self._first_ns is None or now_ns - self._first_ns <= period + period // 2:
+                return out
+            self.last_update_ns = self._first_ns
         while now_ns - self.last_update_ns > period + period // 2:
             self._commit(self.level, self.last_update_ns + period, inferred=True, out=out)
         return out

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from drivers.reading import RangeReading, RangeStatus
 from drivers.session import ChannelStats, Measurement
 from drivers.sonar.maxbotix import MaxbotixDecoder, MaxbotixModel
-from drivers.reading import RangeReading, RangeStatus
 from drivers.sonar.sound import compensate
 from drivers.transport.serial import SerialPort, SerialSettings
 

@@ -27,9 +27,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from drivers.errors import DeviceTimeout
+from drivers.reading import RangeReading, RangeStatus
 from drivers.session import ChannelStats, Measurement
 from drivers.sonar import srf02
-from drivers.reading import RangeReading, RangeStatus
 from drivers.sonar.sound import compensate, distance_from_round_trip
 from drivers.transport.serial import SerialPort, SerialSettings
 

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.reading import RangeStatus
 from drivers.sonar.maxbotix import HR_BANNER, MODELS, MaxbotixDecoder, encode
 from drivers.sonar.maxbotix_session import interpret
-from drivers.reading import RangeStatus
 from drivers.sonar.sound import speed_of_sound
 
 LV, XL, HRLV, HRXL = (MODELS[m] for m in ("LV", "XL", "HRLV", "HRXL"))

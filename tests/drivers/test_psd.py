@@ -14,7 +14,10 @@ GEOMETRY = Triangulation(baseline_m=0.08, focal_length_m=0.025, psd_offset_m=0.0
 L = 0.006
 
 
-def sensor(geometry=GEOMETRY, dark=DarkCurrent()):
+NO_DARK = DarkCurrent()
+
+
+def sensor(geometry=GEOMETRY, dark=NO_DARK):
     return PsdSensor("psd", "voltage0", "voltage1", L, 470e3, dark, min_signal_a=20e-9,
                      good_signal_a=1e-6, geometry=geometry)
 

@@ -106,7 +106,8 @@ def test_detector_yields_one_reading_per_sensor_update():
     expected = int((3.0 - ranger.STARTUP_S) / period)
     assert abs(len(updates) - expected) <= 2
     assert detector.detected > 0.6 * expected
-    intervals = [(b.change_mono_ns - a.change_mono_ns) / 1e9 for a, b in zip(updates, updates[1:])]
+    intervals = [(b.change_mono_ns - a.change_mono_ns) / 1e9
+                 for a, b in zip(updates, updates[1:], strict=False)]
     assert min(intervals) > period * 0.75, "a held value was published as a new update"
     # stamps of detected updates fall within one sample of the true change
     for update in updates:

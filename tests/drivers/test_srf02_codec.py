@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.sonar import srf02
 from drivers.reading import RangeStatus
+from drivers.sonar import srf02
 from drivers.sonar.sound import round_trip_from_distance
 from drivers.sonar.srf02_session import interpret
 

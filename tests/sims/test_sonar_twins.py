@@ -9,10 +9,10 @@ import time
 import pytest
 
 from drivers.errors import DeviceNotFound, TransportError
+from drivers.reading import RangeStatus
 from drivers.sonar.maxbotix import MODELS
 from drivers.sonar.maxbotix_session import SETTINGS as MAXBOTIX_SETTINGS
 from drivers.sonar.maxbotix_session import MaxbotixSession
-from drivers.reading import RangeStatus
 from drivers.sonar.srf02_session import SETTINGS as SRF02_SETTINGS
 from drivers.sonar.srf02_session import Srf02LineSession, Srf02Sensor
 from drivers.transport.serial import SerialPort, SerialSettings
