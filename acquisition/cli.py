@@ -152,7 +152,8 @@ def _sim_control(twins: Any, stop: threading.Event) -> None:
     """Fault injection from stdin, one JSON object a line, e.g.
     ``{"name": "sonar_front", "fault": "unplug"}``; faults: unplug, replug, silence (with
     ``seconds``), power_cycle (scanners), stray, drop_cr, truncate, garbage, bad_crc, nak,
-    drop_reply (with ``count``). Answers on stdout."""
+    drop_reply (with ``count``); converter twins: stuck_channel, unplug_channel, clear (with
+    ``channel``), nack (``count``), hang, remove_device, restore_device. Answers on stdout."""
     for line in sys.stdin:
         if stop.is_set():
             return
@@ -169,6 +170,8 @@ def _sim_control(twins: Any, stop: threading.Event) -> None:
                 twin.silence(float(request.get("seconds", 1.0)))
             elif fault == "power_cycle" and hasattr(twin, "power_cycle"):
                 twin.power_cycle()
+            elif hasattr(twin, "fault"):
+                twin.fault(fault, request)   # converter twins: channel and bus faults
             else:
                 twin.faults.inject(fault, int(request.get("count", 1)))
             print(json.dumps({"ok": True, **request}), flush=True)

@@ -55,7 +55,8 @@ class AdcTwin:
             template = iio_device if iio_device in ("ads1015", "mcp3008") else "ads1015"
             self._iio = FakeIioDevice(
                 os.path.join(sysroot, IIO_DIR), os.path.join(sysroot, "dev"), self.pins,
-                template=template, sampling_frequency=sampling_frequency or 128.0, seed=seed)
+                template=template, sampling_frequency=sampling_frequency or 128.0, seed=seed,
+                file_rate_hz=max(sampling_frequency, 100.0))
         elif backend == "ads1115":
             from sims.ads1115_twin import EmulatedAds1115, FakeSMBus
 

@@ -38,6 +38,12 @@ class AnalogInputs:
         with self._lock:
             self._sources[pin] = source
 
+    def driven(self, pin: int) -> bool:
+        """Whether a source drives ``pin`` (no fault, connected): its voltage changes with the
+        physics, so a converter twin must refresh it at full rate."""
+        with self._lock:
+            return pin in self._sources and pin not in self._unplugged and pin not in self._stuck
+
     def stick(self, pin: int, volts: float = STUCK_HIGH_V) -> None:
         """Hold ``pin`` at ``volts`` until :meth:`clear`."""
         with self._lock:

@@ -53,6 +53,9 @@ ADC_KEYS = (
         "iio:deviceN"),
     Key("iio_root", (str,), IIO_ROOT, "iio: the sysfs directory of IIO devices"),
     Key("iio_dev_dir", (str,), "/dev", "iio: directory of the iio:deviceN character devices"),
+    Key("iio_trigger", (str,), "",
+        "iio: trigger for buffered capture (e.g. an hrtimer trigger made in configfs; the "
+        "ads1015 driver has none of its own)"),
     Key("i2c_bus", (str,), "1", "ads1115: I2C bus number or /dev/i2c-N", _i2c_spec),
     Key("i2c_address", (int,), 0x48, "ads1115: 0x48-0x4B (ADDR pin to GND, VDD, SDA, SCL)",
         schema.in_range(0x48, 0x4B)),
@@ -135,7 +138,8 @@ def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
             root = os.path.join(sysroot, IIO_ROOT.lstrip("/"))
             dev_dir = os.path.join(sysroot, "dev")
         return IioAdc(q["iio_device"], iio_root=root, dev_dir=dev_dir,
-                      sampling_frequency=float(q["data_rate_sps"]) or None)
+                      sampling_frequency=float(q["data_rate_sps"]) or None,
+                      trigger=q["iio_trigger"])
     if q["adc"] == "ads1115":
         from drivers.adc.ads1115 import Ads1115Adc
 

@@ -22,6 +22,7 @@ from acquisition.config import Config, DeviceConfig
 from acquisition.errors import ConfigError
 from acquisition.kinds.adc import (
     ADC_KEYS,
+    ADS1115_RATES,
     adc_link,
     ads1115_read_s,
     build_adc,
@@ -113,9 +114,9 @@ IR_KEYS = (
     Key("sample_rate_sps", (float,), 250.0,
         "ADC samples per second per sensor (several per 38 ms update)",
         schema.in_range(50.0, 2000.0)),
-    Key("buffered", (bool,), True,
+    Key("buffered", (bool,), False,
         "iio: capture through the IIO buffer (kernel-paced and stamped; one sensor per "
-        "converter), else one-shot reads"),
+        "converter; needs iio_trigger), else one-shot reads"),
     Key("field_of_view_deg", (float,), 5.0, "beam angle published in Range [deg]",
         schema.in_range(0.0, 90.0)),
 )
@@ -300,6 +301,16 @@ class IrRangerKind(_AdcKind):
     def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
         validate_adc(config, devices, lambda d: [("channel", d.params["channel"])])
         for device in devices:
+            q = device.params
+            if q["adc"] == "iio" and q["buffered"] and not q["iio_trigger"]:
+                raise ConfigError(config.path, "buffered capture needs iio_trigger (the "
+                                  "ads1015 driver has no trigger of its own)",
+                                  device=device.name, key="iio_trigger")
+            if (q["adc"] == "iio" and q["buffered"] and q["iio_device"] == "ads1015"
+                    and q["sample_rate_sps"] not in ADS1115_RATES):
+                raise ConfigError(config.path, "the ads1015 driver samples at "
+                                  f"{', '.join(map(str, ADS1115_RATES))} per second",
+                                  device=device.name, key="sample_rate_sps")
             table = device.params["table"]
             try:
                 if table and not all(isinstance(row, list) and len(row) == 2 for row in table):

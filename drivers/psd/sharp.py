@@ -88,6 +88,9 @@ GP2Y0A02 = SharpModel(
 MODELS = {"GP2Y0A21": GP2Y0A21, "GP2Y0A02": GP2Y0A02}
 
 FOLD_FLOOR_V = 0.3   # twin model: the fold-back branch falls linearly to this at contact
+# A powered GP2Y0A never outputs less than about 0.2 V (its far-end floor); below this the
+# line is floating or the sensor unpowered: INVALID, never a range.
+NO_OUTPUT_V = 0.1
 
 
 class SharpCurve:
@@ -158,7 +161,7 @@ class FoldbackLatch:
         self.latched = False
 
     def interpret(self, volts: float) -> IrRange:
-        if volts > self.overrange_v or volts <= 0:
+        if volts > self.overrange_v or volts < NO_OUTPUT_V:
             self.latched = False
             return IrRange(math.nan, RangeStatus.INVALID)
         if volts > self.near_v:

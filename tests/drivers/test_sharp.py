@@ -83,6 +83,7 @@ def test_latch_edges():
     assert latch.interpret(0.2).range_m == math.inf
     assert latch.interpret(4.5).status is RangeStatus.INVALID     # no sensor gives this
     assert latch.interpret(0.0).status is RangeStatus.INVALID
+    assert latch.interpret(0.05).status is RangeStatus.INVALID    # floating line, not "far"
 
 
 def _room_with_moving_robot():

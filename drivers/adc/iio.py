@@ -1,0 +1,688 @@
+"""Linux IIO backend: one-shot reads through sysfs, buffered capture through ``/dev/iio:deviceN``.
+
+The kernel driver owns the converter (bus, timing, gain); we read its attributes
+(``Documentation/ABI/testing/sysfs-bus-iio``), each with a fresh open, as text::
+
+    iio:deviceN/name                         the driver's name ("ads1015", also for an ADS1115)
+    iio:deviceN/in_voltage0_raw              code of input 0 against ground
+    iio:deviceN/in_voltage0-voltage1_raw     code of input 0 against input 1
+    iio:deviceN/in_voltage0_scale            mV per code for this channel, or shared:
+                in_voltage_scale             (single-ended), in_voltage-voltage_scale (diff.)
+    iio:deviceN/in_voltage0_offset           codes added before scaling (absent: 0)
+    iio:deviceN/in_voltage0_sampling_frequency   Hz, per channel (ti-ads1015), or one
+                sampling_frequency           for the device; ``<attr>_available`` (or the
+                                             device's ``sampling_frequency_available``) lists
+                                             the values the driver accepts
+    iio:deviceN/current_timestamp_clock      clock of buffered timestamps (default "realtime")
+    iio:deviceN/trigger/current_trigger      the trigger that paces a triggered buffer
+    iio:deviceN/buffer0/{length,enable}      buffer size [scans] and on/off (before 5.11: buffer/)
+    iio:deviceN/scan_elements/in_<ch>_{en,index,type}   what a scan holds (since 5.11 also
+                                                        in buffer0/)
+
+Volts = (raw + offset) * scale / 1000: IIO scales voltages in millivolts.
+
+Buffered capture (``Documentation/iio/iio_devbuf.rst``) reads packed scans from
+``/dev/iio:deviceN``. A scan holds the enabled elements in ``_index`` order (the timestamp
+last), each aligned to its own size in bytes (storagebits/8 x repeat), the scan padded to a
+multiple of its largest element (the kernel's ``iio_compute_scan_bytes``). One s16 channel
+plus the s64 timestamp, as ti-ads1015 sends them::
+
+    byte   0-1     2-7    8-15
+           s16     pad    s64 timestamp [ns on current_timestamp_clock]
+
+An element of type ``le:s12/16>>4`` is a little-endian u16, shifted right by 4, masked to
+12 bits and sign-extended. Units: volts [V], stamps CLOCK_MONOTONIC nanoseconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import math
+import os
+import re
+import select
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.adc.base import AdcSample, ChannelScale, parse_channel
+from drivers.errors import DeviceNotFound, DriverError, ProtocolError, TransportError
+
+IIO_ROOT = "/sys/bus/iio/devices"
+DEV_DIR = "/dev"
+DEFAULT_BUFFER_LENGTH = 1024   # scans the kernel buffer holds (> 1 s at 860 SPS)
+READ_SCANS = 64                # scans asked for per read of the character device
+UNKNOWN_RAW_MIN = -(2**63)     # code range when neither the scan type nor ``bits`` says:
+UNKNOWN_RAW_MAX = 2**63 - 1    # nothing is ever reported saturated
+
+_TYPE_RE = re.compile(r"^(be|le):([su])(\d+)/(\d+)(?:X(\d+))?(?:>>(\d+))?$")
+_RAW_RE = re.compile(r"^in_(voltage\d+(?:-voltage\d+)?)_raw$")
+_EN_RE = re.compile(r"^in_(.+)_en$")
+_DEVICE_RE = re.compile(r"^iio:device(\d+)$")
+_TRIGGER_RE = re.compile(r"^trigger(\d+)$")
+
+# current_timestamp_clock names -> the clock that can be compared with CLOCK_MONOTONIC
+_CLOCKS = {
+    name: clock_id
+    for name, clock_id in (
+        ("realtime", time.CLOCK_REALTIME),
+        ("monotonic", time.CLOCK_MONOTONIC),
+        ("monotonic_raw", getattr(time, "CLOCK_MONOTONIC_RAW", None)),
+        ("boottime", getattr(time, "CLOCK_BOOTTIME", None)),
+        ("tai", getattr(time, "CLOCK_TAI", None)),
+    )
+    if clock_id is not None
+}
+
+
+# --- scan element types and layouts (pure: no I/O) -----------------------------------------
+
+
+@dataclass(frozen=True)
+class ScanType:
+    """Storage of one scan element: ``[be|le]:[s|u]realbits/storagebits[Xrepeat]>>shift``."""
+
+    big_endian: bool
+    signed: bool
+    realbits: int       # bits of the value
+    storagebits: int    # bits the value occupies (8, 16, 32 or 64)
+    shift: int = 0      # right shift before masking to realbits
+    repeat: int = 1     # values of this element per scan
+
+    @property
+    def size(self) -> int:
+        """Bytes the element occupies in a scan; also its alignment."""
+        return self.storagebits // 8 * self.repeat
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.realbits - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.realbits - 1)) - 1 if self.signed else (1 << self.realbits) - 1
+
+    def __str__(self) -> str:
+        repeat = f"X{self.repeat}" if self.repeat > 1 else ""
+        return (f"{'be' if self.big_endian else 'le'}:{'s' if self.signed else 'u'}"
+                f"{self.realbits}/{self.storagebits}{repeat}>>{self.shift}")
+
+
+def parse_scan_type(text: str) -> ScanType:
+    """Parse a ``_type`` attribute, e.g. ``"le:s12/16>>4"``; ValueError when malformed."""
+    match = _TYPE_RE.match(text.strip())
+    if match is None:
+        raise ValueError(f"{text!r} is not an IIO scan type "
+                         "([be|le]:[s|u]bits/storagebits[Xrepeat][>>shift])")
+    endian, sign, realbits, storagebits, repeat, shift = match.groups()
+    scan_type = ScanType(endian == "be", sign == "s", int(realbits), int(storagebits),
+                         int(shift or 0), int(repeat or 1))
+    if scan_type.storagebits not in (8, 16, 32, 64):
+        raise ValueError(f"{text!r}: storage of {storagebits} bits is not 8, 16, 32 or 64")
+    if not 1 <= scan_type.realbits <= scan_type.storagebits - scan_type.shift:
+        raise ValueError(f"{text!r}: {realbits} bits shifted by {scan_type.shift} do not fit "
+                         f"in {storagebits}")
+    if scan_type.repeat < 1:
+        raise ValueError(f"{text!r}: repeat must be at least 1")
+    return scan_type
+
+
+def _align(offset: int, size: int) -> int:
+    """The kernel's ALIGN(): sizes are powers of two in practice."""
+    return (offset + size - 1) & ~(size - 1)
+
+
+@dataclass(frozen=True)
+class ScanElement:
+    """One enabled element placed in a scan."""
+
+    name: str           # channel name without "in_": "voltage0", "timestamp"
+    index: int          # the element's ``_index``
+    type: ScanType
+    offset: int         # byte offset in the scan
+
+
+class ScanLayout:
+    """Where each enabled element sits in a scan, and how to decode many scans at once."""
+
+    def __init__(self, elements: Iterable[tuple[str, int, ScanType]]) -> None:
+        ordered = sorted(elements, key=lambda e: (e[0] == "timestamp", e[1]))
+        if not ordered:
+            raise ValueError("a scan needs at least one element")
+        if len({index for _, index, _ in ordered}) != len(ordered):
+            raise ValueError(f"scan indexes are not unique: {[(n, i) for n, i, _ in ordered]}")
+        placed = []
+        offset = 0
+        largest = 1
+        for name, index, scan_type in ordered:
+            offset = _align(offset, scan_type.size)
+            placed.append(ScanElement(name, index, scan_type, offset))
+            offset += scan_type.size
+            largest = max(largest, scan_type.size)
+        self.elements: tuple[ScanElement, ...] = tuple(placed)
+        self.scan_bytes: int = _align(offset, largest)
+
+    def element(self, name: str) -> ScanElement:
+        for element in self.elements:
+            if element.name == name:
+                return element
+        raise KeyError(name)
+
+    def decode(self, buffer: bytes | bytearray | memoryview) -> tuple[dict[str, np.ndarray], int]:
+        """Decode every whole scan in ``buffer``: ``({name: values}, bytes consumed)``.
+
+        Values are int64 (uint64 for a 64-bit unsigned element), one row per scan, shape
+        ``(n,)`` or ``(n, repeat)``. A trailing partial scan is not consumed: keep
+        ``buffer[consumed:]`` and put it in front of the next read.
+        """
+        n = len(buffer) // self.scan_bytes
+        return ({e.name: _decode_element(buffer, n, self.scan_bytes, e) for e in self.elements},
+                n * self.scan_bytes)
+
+
+def _decode_element(buffer: bytes | bytearray | memoryview, n: int, stride: int,
+                    element: ScanElement) -> np.ndarray:
+    scan_type = element.type
+    word = scan_type.storagebits // 8
+    signed64 = scan_type.signed and scan_type.realbits == 64
+    unsigned64 = not scan_type.signed and scan_type.realbits == 64
+    if n == 0:
+        shape = (0,) if scan_type.repeat == 1 else (0, scan_type.repeat)
+        return np.empty(shape, dtype=np.uint64 if unsigned64 else np.int64)
+    dtype = np.dtype(f"{'>' if scan_type.big_endian else '<'}u{word}")
+    words = np.ndarray((n, scan_type.repeat), dtype=dtype, buffer=buffer,
+                       offset=element.offset, strides=(stride, word))
+    values = words.astype(np.uint64)
+    if scan_type.shift:
+        values >>= np.uint64(scan_type.shift)
+    if scan_type.realbits < 64:
+        values &= np.uint64((1 << scan_type.realbits) - 1)
+    if signed64:
+        result = values.view(np.int64)
+    elif unsigned64:
+        result = values
+    elif scan_type.signed:
+        sign = np.int64(1 << (scan_type.realbits - 1))
+        result = (values.astype(np.int64) ^ sign) - sign
+    else:
+        result = values.astype(np.int64)
+    return result[:, 0] if scan_type.repeat == 1 else result
+
+
+# --- sysfs access ---------------------------------------------------------------------------
+
+
+def errno_error(path: str, exc: OSError, written: str | None = None) -> Exception:
+    """The driver error for a failed read (or write of ``written``) of an IIO file."""
+    code = exc.errno
+    reason = exc.strerror or str(exc)
+    if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
+        return DeviceNotFound(f"{path}: {reason} (the IIO device went away?)")
+    if code == errno.EBUSY:
+        return TransportError(f"{path}: device busy: a buffered capture is running (IIO "
+                              "refuses one-shot reads and reconfiguration while a buffer is "
+                              "enabled) or another process holds it")
+    if code == errno.EINVAL and written is not None:
+        return ValueError(f"{path}: the driver refused {written.strip()!r} (EINVAL)")
+    if code == errno.EACCES:
+        return TransportError(f"{path}: permission denied (a udev rule must give the daemon's "
+                              "user access to the IIO attributes)")
+    return TransportError(f"{path}: {reason}")
+
+
+def _read_attr(path: str) -> str:
+    """The text of one attribute, from a fresh open (sysfs regenerates it on each open)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        try:
+            data = os.read(fd, 4096)
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise errno_error(path, exc) from exc
+    return data.decode("ascii", "replace")
+
+
+def _write_attr(path: str, value: str) -> None:
+    """Write one attribute (as ``echo value > path`` does); it must already exist."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_TRUNC | os.O_CLOEXEC)
+        try:
+            os.write(fd, f"{value}\n".encode("ascii"))
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise errno_error(path, exc, written=value) from exc
+
+
+def _parse_int(path: str, text: str) -> int:
+    try:
+        return int(text.strip())
+    except ValueError:
+        raise ProtocolError(f"{path}: {text!r} is not an integer") from None
+
+
+def _parse_float(path: str, text: str) -> float:
+    try:
+        return float(text.strip())
+    except ValueError:
+        raise ProtocolError(f"{path}: {text!r} is not a number") from None
+
+
+def _attr_names(channel: str, attr: str) -> list[str]:
+    """Where IIO puts ``attr`` of ``channel``: separate, shared by type, by direction, by all."""
+    kind = "voltage-voltage" if "-" in channel else "voltage"
+    return [f"in_{channel}_{attr}", f"in_{kind}_{attr}", f"in_{attr}", attr]
+
+
+def _available_ok(rate: float, text: str) -> tuple[bool, str]:
+    """Whether ``rate`` is in an ``_available`` list ("8 16 32") or range ("[min step max]");
+    also the text to write for it."""
+    if text.strip().startswith("["):
+        low, _step, high = (float(v) for v in text.strip("[] \n").split())
+        return low <= rate <= high, f"{rate:g}"
+    for item in text.split():
+        with contextlib.suppress(ValueError):
+            if math.isclose(float(item), rate, rel_tol=1e-9, abs_tol=1e-9):
+                return True, item
+    return False, f"{rate:g}"
+
+
+def _device_number(entry: str) -> int:
+    match = _DEVICE_RE.match(entry)
+    return -1 if match is None else int(match.group(1))
+
+
+def _named_entries(root: str, pattern: re.Pattern[str]) -> list[tuple[str, str]]:
+    """``(entry, name)`` for every ``root`` entry matching ``pattern``, by number."""
+    try:
+        entries = [e for e in os.listdir(root) if pattern.match(e)]
+    except OSError:
+        return []
+    found = []
+    for entry in sorted(entries, key=lambda e: int(pattern.match(e).group(1))):
+        with contextlib.suppress(DriverError):   # gone while we looked
+            found.append((entry, _read_attr(os.path.join(root, entry, "name")).strip()))
+    return found
+
+
+def find_device(name_or_dir: str, root: str = IIO_ROOT) -> str:
+    """The directory of an IIO device: ``iio:deviceN`` itself, or the first device (lowest N)
+    whose ``name`` is ``name_or_dir``. DeviceNotFound lists what there is."""
+    if _DEVICE_RE.match(name_or_dir):
+        path = os.path.join(root, name_or_dir)
+        if os.path.isdir(path):
+            return path
+    else:
+        for entry, name in _named_entries(root, _DEVICE_RE):
+            if name == name_or_dir:
+                return os.path.join(root, entry)
+    if not os.path.isdir(root):
+        raise DeviceNotFound(f"no IIO device {name_or_dir!r}: {root} does not exist "
+                             "(no IIO driver loaded?)")
+    found = ", ".join(f"{e} ({n})" for e, n in _named_entries(root, _DEVICE_RE)) or "none"
+    raise DeviceNotFound(f"no IIO device {name_or_dir!r} in {root}; found: {found} "
+                         "(driver not bound, or device-tree overlay missing?)")
+
+
+def _channel_order(channel: str) -> tuple[int, int, int]:
+    positive, negative = parse_channel(channel)
+    return (0, positive, -1) if negative is None else (1, positive, negative)
+
+
+# --- the backend ----------------------------------------------------------------------------
+
+
+@dataclass
+class _Stream:
+    fd: int
+    char_device: str
+    enable_path: str
+    layout: ScanLayout
+    channels: tuple[str, ...]
+    rate_sps: float
+    clock: str | None            # current_timestamp_clock, None without a timestamp element
+    pending: bytes = field(default=b"")
+
+
+class IioAdc:
+    """A converter behind a Linux IIO driver (AdcBackend and StreamingAdc).
+
+    ``device`` is the IIO name ("ads1015", "mcp3008") or ``iio:deviceN``; it is looked up on
+    every :meth:`open`, since N changes when a device goes away and comes back.
+    ``sampling_frequency`` [Hz], when given, is written to every channel at open (it must be
+    one of the driver's available values). ``trigger`` names the trigger a buffered capture
+    uses (e.g. an hrtimer trigger); a triggered-buffer driver like ti-ads1015 refuses to start
+    without one. ``bits`` gives the code range (unsigned, ``0 .. 2**bits - 1``) of a driver
+    without scan elements (mcp320x): IIO says the width only through ``scan_elements``; when
+    neither is known nothing is called saturated. ``buffer_length`` [scans] sizes the kernel
+    buffer of a capture.
+
+    Scales and offsets are read at open: reopen after changing a gain behind our back.
+    """
+
+    def __init__(self, device: str, iio_root: str = IIO_ROOT, dev_dir: str = DEV_DIR,
+                 sampling_frequency: float | None = None, trigger: str = "",
+                 bits: int | None = None, buffer_length: int = DEFAULT_BUFFER_LENGTH) -> None:
+        if bits is not None and not 1 <= bits <= 62:
+            raise ValueError(f"bits must be 1..62, got {bits}")
+        if buffer_length < 1:
+            raise ValueError(f"buffer_length must be at least 1 scan, got {buffer_length}")
+        self.device = device
+        self.iio_root = iio_root
+        self.dev_dir = dev_dir
+        self.sampling_frequency = sampling_frequency
+        self.trigger = trigger
+        self.bits = bits
+        self.buffer_length = buffer_length
+        self.description = f"IIO {device} in {iio_root}"
+        self.max_rate_sps = 0.0
+        self._path: str | None = None
+        self._channels: tuple[str, ...] = ()
+        self._scales: dict[str, ChannelScale] = {}
+        self._stream: _Stream | None = None
+
+    # -- one-shot ------------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Find the device, set the sampling frequency, read channels and scales."""
+        self.close()
+        path = find_device(self.device, self.iio_root)
+        try:
+            entries = os.listdir(path)
+        except OSError as exc:
+            raise errno_error(path, exc) from exc
+        channels = sorted((m.group(1) for m in map(_RAW_RE.match, entries) if m),
+                          key=_channel_order)
+        if not channels:
+            raise ProtocolError(f"{path}: no in_voltage*_raw channels (not an ADC?)")
+        self._path = path
+        try:
+            self._channels = tuple(channels)
+            if self.sampling_frequency is not None:
+                self._set_rate(self._channels, self.sampling_frequency)
+            self.max_rate_sps = self._read_rate(self._channels)
+            self._scales = {ch: self._read_scale(ch) for ch in self._channels}
+            name = _read_attr(os.path.join(path, "name")).strip()
+        except BaseException:
+            self._path = None
+            raise
+        self.description = f"IIO {name} ({os.path.basename(path)}) in {self.iio_root}"
+
+    def close(self) -> None:
+        with contextlib.suppress(DriverError):
+            self.stop_stream()
+        self._path = None
+
+    def channels(self) -> tuple[str, ...]:
+        return self._channels
+
+    def scale(self, channel: str) -> ChannelScale:
+        self._require_path()
+        try:
+            return self._scales[channel]
+        except KeyError:
+            raise ValueError(f"{self.description}: no channel {channel!r}; it has "
+                             f"{', '.join(self._channels)}") from None
+
+    def read(self, channel: str) -> AdcSample:
+        """One conversion: read ``in_<channel>_raw``, stamped when the read returned."""
+        scale = self.scale(channel)
+        path = os.path.join(self._require_path(), f"in_{channel}_raw")
+        text = _read_attr(path)
+        stamp = time.monotonic_ns()
+        return scale.sample(channel, _parse_int(path, text), stamp)
+
+    # -- buffered capture ------------------------------------------------------------------
+
+    def start_stream(self, channels: tuple[str, ...], rate_sps: float) -> None:
+        """Capture ``channels`` continuously, in the order iio_devbuf.rst gives: disable a
+        buffer left enabled (the kernel refuses trigger and element changes with EBUSY while
+        it runs), set the trigger, the rate, the scan elements, the length and the clock,
+        enable last, then open the character device.
+
+        ``rate_sps`` is written as the channels' sampling frequency when the device has one
+        (it must be an available value) and as the trigger's ``sampling_frequency`` when the
+        trigger has one (an hrtimer trigger); it also spaces the stamps of a scan without a
+        timestamp. Timestamps are switched to CLOCK_MONOTONIC (IIO's default is
+        CLOCK_REALTIME, which steps with NTP).
+        """
+        path = self._require_path()
+        self.stop_stream()
+        channels = tuple(channels)
+        for channel in channels:
+            self.scale(channel)
+        if not channels or len(set(channels)) != len(channels):
+            raise ValueError(f"stream channels must be distinct and not empty: {channels}")
+        if not rate_sps > 0:
+            raise ValueError(f"rate_sps must be positive, got {rate_sps}")
+        buffer_dir, scan_dir = self._buffer_dirs(path)
+        enable = os.path.join(buffer_dir, "enable")
+        try:
+            if _read_attr(enable).strip() != "0":
+                _write_attr(enable, "0")        # left running: trigger and elements are locked
+            if self.trigger:
+                self._set_trigger(path, rate_sps)
+            if any(self._find_attr(ch, "sampling_frequency") for ch in channels):
+                self._set_rate(channels, rate_sps)
+                self.max_rate_sps = self._read_rate(self._channels)
+            layout = self._enable_elements(scan_dir, channels)
+            _write_attr(os.path.join(buffer_dir, "length"), str(self.buffer_length))
+            clock = None
+            if any(e.name == "timestamp" for e in layout.elements):
+                clock = self._set_clock(path)
+            _write_attr(enable, "1")
+            char_device = os.path.join(self.dev_dir, os.path.basename(path))
+            try:
+                fd = os.open(char_device, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+            except OSError as exc:
+                raise errno_error(char_device, exc) from exc
+        except BaseException:
+            with contextlib.suppress(DriverError, ValueError):
+                _write_attr(enable, "0")
+            raise
+        self._stream = _Stream(fd, char_device, enable, layout, channels, float(rate_sps), clock)
+
+    def read_stream(self, timeout_s: float) -> list[AdcSample]:
+        """The samples captured since the last call, oldest first, scan by scan (each scan
+        gives one sample per stream channel, in the order given); [] when none arrived
+        within ``timeout_s``. DeviceNotFound when the device went away; TransportError when
+        the buffer was switched off behind our back."""
+        stream = self._stream
+        if stream is None:
+            raise TransportError(f"{self.description}: no stream running")
+        ready, _, _ = select.select([stream.fd], [], [], max(0.0, timeout_s))
+        if not ready:
+            self._check_enabled(stream)
+            return []
+        try:
+            data = os.read(stream.fd, READ_SCANS * stream.layout.scan_bytes)
+        except BlockingIOError:
+            return []
+        except OSError as exc:
+            if exc.errno == errno.ENODEV:
+                raise DeviceNotFound(f"{stream.char_device}: IIO device went away") from exc
+            raise TransportError(f"{stream.char_device}: {exc.strerror}") from exc
+        read_ns = time.monotonic_ns()
+        if not data:
+            raise DeviceNotFound(f"{stream.char_device}: end of file: IIO device went away")
+        buffer = stream.pending + data
+        values, used = stream.layout.decode(buffer)
+        stream.pending = buffer[used:]
+        return self._samples(stream, values, read_ns)
+
+    def stop_stream(self) -> None:
+        """Disable the buffer, discard what is left of the capture and close the character
+        device (no-op when not streaming).
+
+        The kernel resets its kfifo on the next enable anyway; discarding here also keeps a
+        FIFO standing in for the device (which nobody can reset before a quick restart's
+        first read) from handing this capture's scans to the next one.
+        """
+        stream, self._stream = self._stream, None
+        if stream is None:
+            return
+        try:
+            with contextlib.suppress(DeviceNotFound):
+                _write_attr(stream.enable_path, "0")
+            with contextlib.suppress(OSError):
+                for _ in range(1000):           # bounded: a writer may still be going
+                    if not os.read(stream.fd, 65536):
+                        break
+        finally:
+            os.close(stream.fd)
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _require_path(self) -> str:
+        if self._path is None:
+            raise TransportError(f"{self.description}: not open")
+        return self._path
+
+    def _find_attr(self, channel: str, attr: str) -> str | None:
+        path = self._require_path()
+        for name in _attr_names(channel, attr):
+            candidate = os.path.join(path, name)
+            if os.path.isfile(candidate):
+                return candidate
+        return None
+
+    def _set_rate(self, channels: tuple[str, ...], rate: float) -> None:
+        attrs = {ch: self._find_attr(ch, "sampling_frequency") for ch in channels}
+        if not any(attrs.values()):
+            raise ValueError(f"{self._path}: no sampling_frequency attribute (the driver "
+                             "converts on demand or its rate is fixed)")
+        for channel, attr in sorted(attrs.items()):
+            if attr is None:
+                continue
+            available = self._find_attr(channel, "sampling_frequency_available")
+            text = f"{rate:g}"
+            if available is not None:
+                allowed = _read_attr(available)
+                ok, text = _available_ok(rate, allowed)
+                if not ok:
+                    raise ValueError(f"{attr}: {rate:g} Hz is not available; the driver "
+                                     f"allows {allowed.strip()}")
+            _write_attr(attr, text)
+
+    def _read_rate(self, channels: tuple[str, ...]) -> float:
+        """The slowest channel's sampling frequency; inf when the driver converts on demand."""
+        rates = [_parse_float(attr, _read_attr(attr))
+                 for attr in {self._find_attr(ch, "sampling_frequency") for ch in channels}
+                 if attr is not None]
+        return min(rates) if rates else math.inf
+
+    def _scan_type(self, channel: str) -> ScanType | None:
+        path = self._require_path()
+        for scan_dir in ("scan_elements", "buffer0", "buffer"):
+            type_path = os.path.join(path, scan_dir, f"in_{channel}_type")
+            if os.path.isfile(type_path):
+                try:
+                    return parse_scan_type(_read_attr(type_path))
+                except ValueError as exc:
+                    raise ProtocolError(f"{type_path}: {exc}") from None
+        return None
+
+    def _read_scale(self, channel: str) -> ChannelScale:
+        scale_path = self._find_attr(channel, "scale")
+        if scale_path is None:
+            raise ProtocolError(f"{self._path}: no scale for {channel} (looked for "
+                                f"{', '.join(_attr_names(channel, 'scale'))})")
+        scale_mv = _parse_float(scale_path, _read_attr(scale_path))
+        offset_path = self._find_attr(channel, "offset")
+        offset = 0.0 if offset_path is None else _parse_float(offset_path,
+                                                              _read_attr(offset_path))
+        scan_type = self._scan_type(channel)
+        if scan_type is not None:
+            raw_min, raw_max = scan_type.raw_min, scan_type.raw_max
+        elif self.bits is not None:
+            raw_min, raw_max = 0, (1 << self.bits) - 1
+        else:
+            raw_min, raw_max = UNKNOWN_RAW_MIN, UNKNOWN_RAW_MAX
+        return ChannelScale(scale_mv / 1000.0, offset, raw_min, raw_max)
+
+    def _buffer_dirs(self, path: str) -> tuple[str, str]:
+        """(buffer attributes, scan elements): buffer0/ (5.11+) or the legacy buffer/, and
+        scan_elements/ (kept for buffer 0) or buffer0/."""
+        buffer_dir = next((os.path.join(path, d) for d in ("buffer0", "buffer")
+                           if os.path.isdir(os.path.join(path, d))), None)
+        if buffer_dir is None:
+            raise ValueError(f"{path}: the driver has no buffered capture (no buffer0/)")
+        legacy = os.path.join(path, "scan_elements")
+        return buffer_dir, legacy if os.path.isdir(legacy) else buffer_dir
+
+    def _set_trigger(self, path: str, rate_sps: float) -> None:
+        current = os.path.join(path, "trigger", "current_trigger")
+        if not os.path.isfile(current):
+            raise ValueError(f"{path}: the driver takes no trigger (no trigger/current_trigger)")
+        for entry, name in _named_entries(self.iio_root, _TRIGGER_RE):
+            rate_path = os.path.join(self.iio_root, entry, "sampling_frequency")
+            if name == self.trigger and os.path.isfile(rate_path):
+                _write_attr(rate_path, f"{rate_sps:g}")
+                break
+        _write_attr(current, self.trigger)
+
+    def _enable_elements(self, scan_dir: str, channels: tuple[str, ...]) -> ScanLayout:
+        """Switch scan elements: the others off first (a one-channel driver refuses a second
+        one), then ours and the timestamp on. Returns the resulting layout."""
+        try:
+            names = sorted(m.group(1) for m in map(_EN_RE.match, os.listdir(scan_dir)) if m)
+        except OSError as exc:
+            raise errno_error(scan_dir, exc) from exc
+        missing = [ch for ch in channels if ch not in names]
+        if missing:
+            raise ValueError(f"{scan_dir}: {', '.join(missing)} cannot be buffered "
+                             f"(scan elements: {', '.join(names)})")
+        wanted = [*channels, "timestamp"]
+        for name in names:
+            if name not in wanted:
+                _write_attr(os.path.join(scan_dir, f"in_{name}_en"), "0")
+        elements = []
+        for name in (n for n in wanted if n in names):
+            prefix = os.path.join(scan_dir, f"in_{name}")
+            _write_attr(f"{prefix}_en", "1")
+            index = _parse_int(f"{prefix}_index", _read_attr(f"{prefix}_index"))
+            try:
+                scan_type = parse_scan_type(_read_attr(f"{prefix}_type"))
+            except ValueError as exc:
+                raise ProtocolError(f"{prefix}_type: {exc}") from None
+            elements.append((name, index, scan_type))
+        return ScanLayout(elements)
+
+    def _set_clock(self, path: str) -> str:
+        """Ask for CLOCK_MONOTONIC stamps; the clock in effect (kernels before 4.10 have no
+        current_timestamp_clock and stamp with CLOCK_REALTIME)."""
+        clock_path = os.path.join(path, "current_timestamp_clock")
+        if not os.path.isfile(clock_path):
+            return "realtime"
+        _write_attr(clock_path, "monotonic")
+        return _read_attr(clock_path).strip()
+
+    def _check_enabled(self, stream: _Stream) -> None:
+        if _read_attr(stream.enable_path).strip() == "0":
+            raise TransportError(f"{stream.enable_path}: the buffer was switched off behind our "
+                                 "back (the driver refused the scan: ti-ads1015 buffers one "
+                                 "channel at a time and needs a trigger; or another process)")
+
+    def _samples(self, stream: _Stream, values: dict[str, np.ndarray],
+                 read_ns: int) -> list[AdcSample]:
+        n = len(values[stream.channels[0]])
+        if n == 0:
+            return []
+        clock_id = _CLOCKS.get(stream.clock) if stream.clock else None
+        if clock_id is not None:
+            offset = 0
+            if clock_id != time.CLOCK_MONOTONIC:
+                # the same instant on both clocks, to within the two calls (a clock step
+                # between conversion and now shifts the stamps: hence we ask for monotonic)
+                offset = time.clock_gettime_ns(clock_id) - time.monotonic_ns()
+            stamps = (values["timestamp"] - offset).tolist()
+        else:
+            period_ns = 1e9 / stream.rate_sps
+            stamps = [read_ns - round((n - 1 - i) * period_ns) for i in range(n)]
+        columns = [(ch, self._scales[ch], values[ch].tolist()) for ch in stream.channels]
+        return [scale.sample(ch, codes[i], stamps[i])
+                for i in range(n) for ch, scale, codes in columns]

@@ -1,0 +1,641 @@
+"""A fake Linux IIO device: the sysfs tree and ``/dev/iio:deviceN`` a kernel driver makes, live.
+
+Run it against the driver (``drivers.adc.iio.IioAdc``)::
+
+    pins = AnalogInputs()
+    pins.connect(0, lambda mono_ns: 1.0)
+    with FakeIioDevice(f"{tmp}/iio", f"{tmp}/dev", pins) as fake:
+        adc = IioAdc("ads1015", iio_root=fake.root, dev_dir=fake.dev_dir, trigger="hrtimer0")
+        adc.open()
+        adc.read("voltage0")                      # ~1.0 V
+
+Templates, as the kernel drivers register them:
+
+* ``"ads1015"``: ti-ads1015.c with the ADS1115 channel specs (``name`` reads "ads1015" for
+  both parts). Channels [scan index]: voltage0-voltage1 [0], voltage0-voltage3 [1],
+  voltage1-voltage3 [2], voltage2-voltage3 [3], voltage0..voltage3 [4..7], timestamp [8].
+  Per channel ``_raw``, ``_scale`` (IIO_VAL_FRACTIONAL_LOG2: full-scale mV / 2**15 printed
+  "%d.%09u", "0.062500000" at +-2.048 V) and ``_sampling_frequency`` ("128"). The driver's
+  ``scale_available`` and ``sampling_frequency_available`` are device attributes
+  (IIO_CONST_ATTR_NAMED), not ``in_voltage_*_available``. Scan type ``le:s16/16>>0``
+  (ADS1015_V_CHAN(..., 16, 0): sign 's', realbits 16, storagebits 16, shift 0, IIO_CPU, which
+  reads "le" on a little-endian host and "be" on a big-endian one), timestamp
+  ``le:s64/64>>0``. Codes: two's complement of the input over the channel's PGA full scale,
+  clipped to -0x8000..0x7FFF. Also ``current_timestamp_clock``, ``trigger/current_trigger``,
+  ``buffer0/{length,enable,watermark,data_available}`` with the scan elements
+  ``buffer0/in_<ch>_{en,index,type}``; the legacy ``buffer/`` and ``scan_elements/`` are
+  symlinks to ``buffer0/`` (the kernel shows the same attributes in both places).
+* ``"mcp3008"``: mcp320x.c. voltage0..voltage7 and the pseudo-differential pairs 0-1, 1-0,
+  2-3, 3-2, 4-5, 5-4, 6-7, 7-6; ``in_voltage_scale`` and ``in_voltage-voltage_scale`` (scale
+  shared by type) = Vref mV / 2**10; no buffer and no sampling frequency (a read converts).
+  Codes 0..1023; a negative difference reads 0.
+
+Behaviour. A kernel ``_raw`` read converts (ti-ads1015 keeps the chip in continuous mode
+while in use and returns the latest conversion); here each ``_raw`` file holds the latest
+conversion, rewritten atomically (temp file in the same directory + ``os.replace``) at the
+channel's sampling frequency (mcp3008: ``file_rate_hz``), at most ``file_rate_hz``, and only
+when the code changed; inputs no source drives (floating, stuck) are refreshed at 10 Hz. On
+ext4 one rewrite costs 0.1-0.2 ms (``auto_da_alloc`` flushes on
+rename-over), on tmpfs ~10 us: put a long-running tree on tmpfs. Written ``_scale``,
+``_sampling_frequency`` and ``current_timestamp_clock`` values are picked up within 50 ms.
+
+Buffered capture (ads1015): the twin looks at ``buffer0/enable`` every 5 ms, and before
+every scan while capturing (also at its modification time, so a disable and re-enable
+between two looks restarts the capture). On
+enable it checks what the kernel checks -- exactly one voltage element enabled
+(``iio_validate_scan_mask_onehot``; none: "At least one scan element must be enabled
+first") and a trigger set ("Buffer not started: no trigger") -- and refuses by writing
+``enable`` back to 0 and appending the reason to :attr:`FakeIioDevice.errors`. Accepted, it
+empties the FIFO (the kfifo is reset on enable) and writes scans in the kernel's binary
+format (s16, then with the timestamp 6 pad bytes and the s64 stamp: 16 bytes) to a named FIFO
+at ``<dev_dir>/iio:deviceN``, at the channel's sampling frequency on an absolute schedule (as
+if the trigger ran at the data rate), each converted and stamped at its scheduled instant on
+the selected clock (CLOCK_REALTIME by default, as in IIO). The twin holds the FIFO open
+O_RDWR, so a reader sees no EOF while the device exists; the buffer holds
+roundup_pow_of_two(``length``) scans like a kfifo, and scans that do not fit are dropped and
+counted (:attr:`FakeIioDevice.dropped_scans`). ``data_available`` shows the queued scans.
+The FIFO is also emptied when the twin sees the buffer disabled (on a kernel what is left
+stays readable until the next enable resets the kfifo).
+
+Faults: :meth:`FakeIioDevice.remove` deletes the device directory and the FIFO (a sysfs read
+gets ENOENT, a FIFO reader EOF once drained); :meth:`FakeIioDevice.restore` brings the device
+back, possibly under another N, with power-on settings. Pin faults (stuck, unplugged) belong
+to :class:`~sims.analog.AnalogInputs`.
+
+Unavoidable deviations (plain files cannot fail a read or a write): a ``_raw`` read during a
+capture succeeds (the kernel: EBUSY); a refused ``enable``, ``_en``, scale or rate write
+succeeds and is undone up to 5 ms (enable) or 50 ms later instead of failing with EINVAL, so
+the driver sees the buffer switched off rather than an error from its write; a FIFO reader
+gets EOF rather than ENODEV after a removal; any trigger name is accepted; the exclusive open
+of ``/dev/iio:deviceN`` (EBUSY for a second reader) and ``events/`` are not modelled.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import random
+import shutil
+import struct
+import sys
+import tempfile
+import termios
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sims.analog import AnalogInputs
+
+POLL_NS = 5_000_000             # how often buffer0/enable is looked at
+CONFIG_POLL_NS = 50_000_000     # how often written scale / rate / clock values are picked up
+
+ADS1115_FULL_SCALE_MV = (6144, 4096, 2048, 1024, 512, 256, 256, 256)   # PGA (DT ti,gain) 0..7
+ADS1115_RATES = (8, 16, 32, 64, 128, 250, 475, 860)                     # DR 0..7 [SPS]
+ADS1115_SCALE_AVAILABLE = "0.1875 0.125 0.0625 0.03125 0.015625 0.007813"
+ADS1115_BITS = 16
+MCP3008_BITS = 10
+KFIFO_DEFAULT_LENGTH = 2        # iio_kfifo_allocate()
+_CPU_ENDIAN = "le" if sys.byteorder == "little" else "be"
+
+# the clocks current_timestamp_clock accepts, as Python clock ids (coarse = the fine one)
+CLOCKS = {
+    "realtime": time.CLOCK_REALTIME,
+    "monotonic": time.CLOCK_MONOTONIC,
+    "monotonic_raw": getattr(time, "CLOCK_MONOTONIC_RAW", time.CLOCK_MONOTONIC),
+    "realtime_coarse": time.CLOCK_REALTIME,
+    "monotonic_coarse": time.CLOCK_MONOTONIC,
+    "boottime": getattr(time, "CLOCK_BOOTTIME", time.CLOCK_MONOTONIC),
+    "tai": getattr(time, "CLOCK_TAI", time.CLOCK_REALTIME),
+}
+
+
+UNDRIVEN_FILE_RATE_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class _Channel:
+    name: str                   # IIO name: "voltage0-voltage1"
+    positive: int
+    negative: int | None
+    scan_index: int | None      # None: not a scan element
+
+
+ADS1015_CHANNELS = (
+    _Channel("voltage0-voltage1", 0, 1, 0),
+    _Channel("voltage0-voltage3", 0, 3, 1),
+    _Channel("voltage1-voltage3", 1, 3, 2),
+    _Channel("voltage2-voltage3", 2, 3, 3),
+    *(_Channel(f"voltage{pin}", pin, None, 4 + pin) for pin in range(4)),
+)
+ADS1015_TIMESTAMP_INDEX = 8
+MCP3008_CHANNELS = (
+    *(_Channel(f"voltage{pin}", pin, None, None) for pin in range(8)),
+    *(_Channel(f"voltage{a}-voltage{b}", a, b, None)
+      for a, b in ((0, 1), (1, 0), (2, 3), (3, 2), (4, 5), (5, 4), (6, 7), (7, 6))),
+)
+TEMPLATES = ("ads1015", "mcp3008")
+
+
+def format_fractional_log2(value: int, shift: int) -> str:
+    """How IIO prints IIO_VAL_FRACTIONAL_LOG2 (value / 2**shift): "%d.%09u", truncated."""
+    nano = (value * 1_000_000_000) >> shift
+    return f"{nano // 1_000_000_000}.{nano % 1_000_000_000:09d}"
+
+
+class _MidWrite(Exception):
+    """An attribute read as 0 bytes: a writer truncated it and has not written yet (every
+    attribute shows at least a newline)."""
+
+
+def kstrtobool(text: str) -> bool | None:
+    """The kernel's kstrtobool: y/Y/t/T/1, n/N/f/F/0, on/off; None for anything else."""
+    value = text.strip()
+    if not value:
+        return None
+    if value[0] in "yYtT1":
+        return True
+    if value[0] in "nNfF0":
+        return False
+    if value[:2].lower() == "on":
+        return True
+    if value[:3].lower() == "off":
+        return False
+    return None
+
+
+@dataclass
+class _Capture:
+    """A running buffer: which channel, the scan format, the schedule, the kfifo size."""
+
+    channel: _Channel
+    packer: struct.Struct       # "=h" or "=h6xq": s16 [+ 6 pad + s64 stamp], CPU order
+    timestamp: bool
+    clock_id: int
+    rate_sps: float
+    start_ns: int               # scan k is due at start_ns + k / rate_sps
+    capacity_scans: int
+    k: int = 1
+    next_ns: int = 0
+
+
+class FakeIioDevice:
+    """One IIO device under ``root`` (its ``iio:deviceN`` directory) and its FIFO in
+    ``dev_dir``, served by a daemon thread between :meth:`start` and :meth:`close`.
+
+    ``sampling_frequency`` [SPS] and ``gain_index`` (0..7, +-6.144 .. +-0.256 V) are the
+    ads1015 power-on settings of every channel; ``vref_mv`` is the mcp3008's reference;
+    ``noise_lsb`` adds Gaussian conversion noise (RMS, in codes; ``seed`` seeds it).
+    """
+
+    def __init__(self, root: str, dev_dir: str, pins: AnalogInputs, template: str = "ads1015",
+                 device_number: int = 0, sampling_frequency: float = 128.0, seed: int = 0,
+                 gain_index: int = 2, vref_mv: int = 3300, file_rate_hz: float = 100.0,
+                 noise_lsb: float = 0.0) -> None:
+        if template not in TEMPLATES:
+            raise ValueError(f"unknown IIO template {template!r}; known: {', '.join(TEMPLATES)}")
+        if template == "ads1015" and sampling_frequency not in ADS1115_RATES:
+            raise ValueError(f"ADS1115 sampling frequency must be one of {ADS1115_RATES}, "
+                             f"got {sampling_frequency}")
+        if not 0 <= gain_index < len(ADS1115_FULL_SCALE_MV):
+            raise ValueError(f"gain_index must be 0..7, got {gain_index}")
+        if file_rate_hz <= 0:
+            raise ValueError(f"file_rate_hz must be positive, got {file_rate_hz}")
+        self.root = root
+        self.dev_dir = dev_dir
+        self.pins = pins
+        self.template = template
+        self.device_number = device_number
+        self.sampling_frequency = int(sampling_frequency)
+        self.gain_index = gain_index
+        self.vref_mv = int(vref_mv)
+        self.file_rate_hz = file_rate_hz
+        self.noise_lsb = noise_lsb
+        self.errors: list[str] = []       # what the kernel would have refused, and why
+        self.pushed_scans = 0
+        self.dropped_scans = 0
+        self._rng = random.Random(seed)
+        self._channels = ADS1015_CHANNELS if template == "ads1015" else MCP3008_CHANNELS
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._present = False
+        self._fifo_fd: int | None = None
+        self._power_on()
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    @property
+    def path(self) -> str:
+        """The device directory, ``<root>/iio:deviceN``."""
+        return os.path.join(self.root, f"iio:device{self.device_number}")
+
+    @property
+    def char_device(self) -> str:
+        """The FIFO standing in for ``/dev/iio:deviceN``."""
+        return os.path.join(self.dev_dir, f"iio:device{self.device_number}")
+
+    @property
+    def buffered(self) -> bool:
+        return self.template == "ads1015"
+
+    @property
+    def capturing(self) -> bool:
+        with self._lock:
+            return self._capture is not None
+
+    @property
+    def queued_scans(self) -> int:
+        """Scans written to the FIFO and not read yet."""
+        with self._lock:
+            if self._capture is None or self._fifo_fd is None:
+                return 0
+            return self._queued_bytes() // self._capture.packer.size
+
+    def start(self) -> None:
+        with self._lock:
+            self._build()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"iio-{self.template}",
+                                        daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        with self._lock:
+            if self._present:
+                self._teardown()
+
+    def __enter__(self) -> FakeIioDevice:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def remove(self) -> None:
+        """The device goes away: its directory and FIFO disappear."""
+        with self._lock:
+            if self._present:
+                self._teardown()
+
+    def restore(self, device_number: int | None = None) -> None:
+        """The device comes back (as ``iio:device<device_number>`` if given), freshly probed."""
+        with self._lock:
+            if self._present:
+                raise ValueError(f"{self.path} is present: remove() it first")
+            if device_number is not None:
+                self.device_number = device_number
+            self._power_on()
+            self._build()
+
+    # -- the tree --------------------------------------------------------------------------
+
+    def _power_on(self) -> None:
+        """Probe-time state of the kernel driver."""
+        self._pga = {ch.name: self.gain_index for ch in self._channels}
+        self._rate = {ch.name: self.sampling_frequency for ch in self._channels}
+        self._codes: dict[str, int | None] = {ch.name: None for ch in self._channels}
+        now = time.monotonic_ns()
+        self._next_file = {ch.name: now for ch in self._channels}
+        self._next_poll = now
+        self._next_config = now
+        self._capture: _Capture | None = None
+        self._clock = "realtime"
+        self._enable_mtime: int | None = None
+        self._shown: dict[str, str] = {}     # writable attributes as we last showed them
+
+    def _files(self) -> dict[str, str]:
+        """Every attribute file at probe time: relative path -> content."""
+        files = {"name": f"{self.template}\n", "current_timestamp_clock": "realtime\n"}
+        if self.template == "mcp3008":
+            scale = format_fractional_log2(self.vref_mv, MCP3008_BITS)
+            files["in_voltage_scale"] = files["in_voltage-voltage_scale"] = f"{scale}\n"
+            return files
+        files["scale_available"] = f"{ADS1115_SCALE_AVAILABLE}\n"
+        files["sampling_frequency_available"] = f"{' '.join(map(str, ADS1115_RATES))}\n"
+        files["trigger/current_trigger"] = "\n"
+        files.update({"buffer0/length": f"{KFIFO_DEFAULT_LENGTH}\n", "buffer0/enable": "0\n",
+                      "buffer0/watermark": "1\n", "buffer0/data_available": "0\n"})
+        scan_type = f"{_CPU_ENDIAN}:s{ADS1115_BITS}/16>>0\n"
+        for ch in self._channels:
+            files[f"in_{ch.name}_scale"] = self._scale_text(ch.name)
+            files[f"in_{ch.name}_sampling_frequency"] = f"{self._rate[ch.name]}\n"
+            files[f"buffer0/in_{ch.name}_en"] = "0\n"
+            files[f"buffer0/in_{ch.name}_index"] = f"{ch.scan_index}\n"
+            files[f"buffer0/in_{ch.name}_type"] = scan_type
+        files["buffer0/in_timestamp_en"] = "0\n"
+        files["buffer0/in_timestamp_index"] = f"{ADS1015_TIMESTAMP_INDEX}\n"
+        files["buffer0/in_timestamp_type"] = f"{_CPU_ENDIAN}:s64/64>>0\n"
+        return files
+
+    def _scale_text(self, channel: str) -> str:
+        full_scale = ADS1115_FULL_SCALE_MV[self._pga[channel]]
+        return f"{format_fractional_log2(full_scale, ADS1115_BITS - 1)}\n"
+
+    def _build(self) -> None:
+        """Lay the tree out in a staging directory and rename it into place, so the device
+        appears at once; make and hold the FIFO."""
+        os.makedirs(self.root, exist_ok=True)
+        os.makedirs(self.dev_dir, exist_ok=True)
+        if os.path.lexists(self.path) or os.path.lexists(self.char_device):
+            raise FileExistsError(f"{self.path} or {self.char_device} exists: another device "
+                                  f"has number {self.device_number}")
+        staging = tempfile.mkdtemp(prefix=".staging-", dir=self.root)
+        now = time.monotonic_ns()
+        files = self._files()
+        for ch in self._channels:
+            code = self._convert(ch, now)
+            self._codes[ch.name] = code
+            files[f"in_{ch.name}_raw"] = f"{code}\n"
+        try:
+            for relative, content in files.items():
+                target = os.path.join(staging, relative)
+                os.makedirs(os.path.dirname(target), exist_ok=True)
+                with open(target, "w", encoding="ascii") as handle:
+                    handle.write(content)
+            if self.buffered:
+                os.symlink("buffer0", os.path.join(staging, "buffer"))
+                os.symlink("buffer0", os.path.join(staging, "scan_elements"))
+            os.chmod(staging, 0o755)
+            os.mkfifo(self.char_device, 0o660)
+            self._fifo_fd = os.open(self.char_device,
+                                    os.O_RDWR | os.O_NONBLOCK | os.O_CLOEXEC)
+            os.rename(staging, self.path)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            if self._fifo_fd is not None:
+                os.close(self._fifo_fd)
+                self._fifo_fd = None
+                os.unlink(self.char_device)
+            raise
+        self._shown = {name: text for name, text in files.items()
+                       if name.endswith(("_scale", "_sampling_frequency", "_clock"))}
+        self._present = True
+
+    def _teardown(self) -> None:
+        """Close our end of the FIFO (a reader then sees EOF), delete it and the tree."""
+        self._present = False
+        self._capture = None
+        if self._fifo_fd is not None:
+            os.close(self._fifo_fd)
+            self._fifo_fd = None
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.char_device)
+        doomed = tempfile.mkdtemp(prefix=".removed-", dir=self.root)
+        with contextlib.suppress(FileNotFoundError):
+            os.rename(self.path, os.path.join(doomed, "device"))
+        shutil.rmtree(doomed, ignore_errors=True)
+
+    def _attr(self, relative: str) -> str:
+        return os.path.join(self.path, relative)
+
+    def _read(self, relative: str) -> str:
+        with open(self._attr(relative), encoding="ascii", errors="replace") as handle:
+            return handle.read()
+
+    def _settled(self, relative: str) -> str:
+        text = self._read(relative)
+        if not text:
+            raise _MidWrite(relative)
+        return text
+
+    def _replace(self, relative: str, text: str) -> None:
+        """Rewrite an attribute atomically: readers see the old or the new text, never half."""
+        target = self._attr(relative)
+        temporary = os.path.join(os.path.dirname(target), f".{os.path.basename(target)}.tmp")
+        fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        try:
+            os.write(fd, text.encode("ascii"))
+        finally:
+            os.close(fd)
+        os.replace(temporary, target)
+
+    # -- the converter ---------------------------------------------------------------------
+
+    def _driven(self, channel: _Channel) -> bool:
+        return self.pins.driven(channel.positive) and (
+            channel.negative is None or self.pins.driven(channel.negative))
+
+    def _convert(self, channel: _Channel, mono_ns: int) -> int:
+        """The code a conversion of ``channel`` ending at ``mono_ns`` gives."""
+        volts = self.pins.differential(channel.positive, channel.negative, mono_ns)
+        if self.template == "ads1015":
+            lsb_v = ADS1115_FULL_SCALE_MV[self._pga[channel.name]] / 1000 / 2 ** (ADS1115_BITS - 1)
+            low, high = -0x8000, 0x7FFF
+        else:
+            lsb_v = self.vref_mv / 1000 / 2**MCP3008_BITS
+            low, high = 0, 2**MCP3008_BITS - 1
+        codes = volts / lsb_v
+        if self.noise_lsb:
+            codes += self._rng.gauss(0.0, self.noise_lsb)
+        return int(max(low, min(high, round(max(-1e9, min(1e9, codes))))))
+
+    # -- the thread ------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                with self._lock:
+                    wake_ns = self._tick(time.monotonic_ns())
+            except OSError as exc:
+                message = f"twin tick failed: {exc}"
+                if not self.errors or self.errors[-1] != message:
+                    self.errors.append(message)
+                wake_ns = time.monotonic_ns() + POLL_NS
+            self._stop.wait(max(0, wake_ns - time.monotonic_ns()) / 1e9)
+
+    def _tick(self, now: int) -> int:
+        """Do what is due; return when something is due next [monotonic ns]."""
+        if not self._present:
+            return now + POLL_NS
+        if self.buffered:
+            if now >= self._next_config:
+                self._poll_config()
+                self._next_config = _advance(self._next_config, CONFIG_POLL_NS, now)
+            if now >= self._next_poll or self._capture is not None:
+                self._poll_enable(now)      # while capturing: before every scan written
+                if now >= self._next_poll:
+                    self._next_poll = _advance(self._next_poll, POLL_NS, now)
+        for ch in self._channels:
+            if now >= self._next_file[ch.name]:
+                rate = (self.file_rate_hz if self.template == "mcp3008"
+                        else min(self._rate[ch.name], self.file_rate_hz))
+                if not self._driven(ch):
+                    # floating or faulted inputs: refreshed slowly, to spare the file system
+                    rate = min(rate, UNDRIVEN_FILE_RATE_HZ)
+                self._next_file[ch.name] = _advance(self._next_file[ch.name],
+                                                    round(1e9 / rate), now)
+                code = self._convert(ch, now)
+                if code != self._codes[ch.name]:
+                    self._replace(f"in_{ch.name}_raw", f"{code}\n")
+                    self._codes[ch.name] = code
+        wake = [*self._next_file.values()]
+        if self.buffered:
+            wake += [self._next_poll, self._next_config]
+        if self._capture is not None:
+            self._emit_due(now)
+            wake.append(self._capture.next_ns)
+        return min(wake)
+
+    def _poll_config(self) -> None:
+        """Pick up written scales, rates and the timestamp clock; undo invalid writes."""
+        for ch in self._channels:
+            self._take(f"in_{ch.name}_scale", self._set_scale, ch.name)
+            self._take(f"in_{ch.name}_sampling_frequency", self._set_rate, ch.name)
+        self._take("current_timestamp_clock", self._set_clock)
+        queued = 0
+        if self._capture is not None and self._fifo_fd is not None:
+            queued = self._queued_bytes() // self._capture.packer.size
+        if self._shown.get("buffer0/data_available") != f"{queued}\n":
+            self._replace("buffer0/data_available", f"{queued}\n")
+            self._shown["buffer0/data_available"] = f"{queued}\n"
+
+    def _take(self, relative: str, apply: Callable[..., str | None], *args: str) -> None:
+        """If ``relative`` was written, ``apply(*args, text)`` -> the text to show, or None
+        when the kernel would have refused the write (we then show the previous value)."""
+        try:
+            text = self._read(relative)
+        except FileNotFoundError:
+            return
+        if not text.strip() or text == self._shown.get(relative):
+            return    # unchanged, or caught between a writer's truncate and its write
+        shown = apply(*args, text)
+        if shown is None:
+            self.errors.append(f"{relative}: {text.strip()!r} refused (EINVAL on a kernel)")
+            shown = self._shown.get(relative, "")
+        self._replace(relative, shown)
+        self._shown[relative] = shown
+
+    def _set_scale(self, channel: str, text: str) -> str | None:
+        try:
+            full_scale = round(float(text) * 2 ** (ADS1115_BITS - 1))
+        except ValueError:
+            return None
+        if full_scale not in ADS1115_FULL_SCALE_MV:
+            return None
+        self._pga[channel] = ADS1115_FULL_SCALE_MV.index(full_scale)
+        return self._scale_text(channel)
+
+    def _set_rate(self, channel: str, text: str) -> str | None:
+        try:
+            rate = float(text)
+        except ValueError:
+            return None
+        if rate not in ADS1115_RATES:
+            return None
+        self._rate[channel] = int(rate)
+        return f"{int(rate)}\n"
+
+    def _set_clock(self, text: str) -> str | None:
+        if text.strip() not in CLOCKS:
+            return None
+        self._clock = text.strip()
+        return f"{self._clock}\n"
+
+    def _poll_enable(self, now: int) -> None:
+        relative = "buffer0/enable"
+        try:
+            mtime = os.stat(self._attr(relative)).st_mtime_ns   # before the read: see _start
+            state = kstrtobool(self._read(relative))
+        except FileNotFoundError:
+            return
+        if state is None:
+            return    # empty (mid-write) or garbage: the kernel would have refused it
+        rewritten = mtime != self._enable_mtime
+        self._enable_mtime = mtime
+        if state and (self._capture is None or rewritten):
+            with contextlib.suppress(_MidWrite):    # a setting is being written: the capture
+                self._start_capture(now)            # stays off, the next poll tries again
+        elif not state and self._capture is not None:
+            self._capture = None
+            self._drain()       # nothing of this run may be read as the next run's data
+
+    def _start_capture(self, now: int) -> None:
+        self._capture = None
+        self._poll_config()     # rate, scale and clock written before enable apply to this run
+        enabled = [ch for ch in self._channels
+                   if kstrtobool(self._settled(f"buffer0/in_{ch.name}_en"))]
+        timestamp = bool(kstrtobool(self._settled("buffer0/in_timestamp_en")))
+        trigger = self._settled("trigger/current_trigger").strip()
+        length_text = self._settled("buffer0/length")
+        reason = None
+        if not enabled:
+            reason = ("no voltage scan element enabled (kernel: 'At least one scan element "
+                      "must be enabled first')")
+        elif len(enabled) > 1:
+            reason = (f"{' and '.join(ch.name for ch in enabled)} enabled: ti-ads1015 buffers "
+                      "one channel at a time (iio_validate_scan_mask_onehot: the kernel "
+                      "refuses the second _en write)")
+        elif not trigger:
+            reason = ("no trigger in trigger/current_trigger (kernel: 'Buffer not started: "
+                      "no trigger')")
+        if reason is not None:
+            self.errors.append(f"buffer enable refused: {reason}")
+            self._replace("buffer0/enable", "0\n")
+            self._enable_mtime = os.stat(self._attr("buffer0/enable")).st_mtime_ns
+            return
+        try:
+            length = max(1, int(length_text.strip()))
+        except ValueError:
+            length = KFIFO_DEFAULT_LENGTH
+        packer = struct.Struct("=h6xq" if timestamp else "=h")
+        capacity = 1 << (length - 1).bit_length()            # kfifo: roundup_pow_of_two
+        self._size_pipe(capacity * packer.size)
+        self._drain()
+        channel = enabled[0]
+        rate = float(self._rate[channel.name])
+        self._capture = _Capture(channel, packer, timestamp, CLOCKS[self._clock], rate, now,
+                                 capacity, next_ns=now + round(1e9 / rate))
+
+    def _emit_due(self, now: int) -> None:
+        """Write every scan due by ``now``, each converted and stamped at its own instant."""
+        capture = self._capture
+        assert capture is not None and self._fifo_fd is not None
+        offset = 0
+        if capture.clock_id != time.CLOCK_MONOTONIC:
+            offset = time.clock_gettime_ns(capture.clock_id) - time.monotonic_ns()
+        limit = capture.capacity_scans * capture.packer.size
+        while capture.next_ns <= now:
+            due = capture.next_ns
+            code = self._convert(capture.channel, due)
+            scan = (capture.packer.pack(code, due + offset) if capture.timestamp
+                    else capture.packer.pack(code))
+            capture.k += 1
+            capture.next_ns = capture.start_ns + round(capture.k * 1e9 / capture.rate_sps)
+            if self._queued_bytes() + len(scan) > limit:
+                self.dropped_scans += 1       # kfifo full: iio_store_to_kfifo drops the scan
+                continue
+            try:
+                os.write(self._fifo_fd, scan)
+                self.pushed_scans += 1
+            except BlockingIOError:
+                self.dropped_scans += 1
+
+    def _queued_bytes(self) -> int:
+        assert self._fifo_fd is not None
+        raw = fcntl.ioctl(self._fifo_fd, termios.FIONREAD, b"\0\0\0\0")
+        return struct.unpack("i", raw)[0]
+
+    def _size_pipe(self, nbytes: int) -> None:
+        """Make the pipe hold the whole kfifo (its default is 64 KiB)."""
+        assert self._fifo_fd is not None
+        with contextlib.suppress(OSError, AttributeError):   # above pipe-max-size: keep it
+            if fcntl.fcntl(self._fifo_fd, fcntl.F_GETPIPE_SZ) < nbytes:
+                fcntl.fcntl(self._fifo_fd, fcntl.F_SETPIPE_SZ, nbytes)
+
+    def _drain(self) -> None:
+        assert self._fifo_fd is not None
+        with contextlib.suppress(BlockingIOError):
+            while os.read(self._fifo_fd, 65536):
+                pass
+
+
+def _advance(due_ns: int, period_ns: int, now_ns: int) -> int:
+    """The next due time of a periodic job; after a stall, skip what was missed."""
+    due_ns += period_ns
+    return due_ns if due_ns > now_ns else now_ns + period_ns

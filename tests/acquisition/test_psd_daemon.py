@@ -1,0 +1,235 @@
+"""PSD and Sharp rangers through the daemon against their converter twins: streams on the
+bus, ranges against the world's ground truth, and each fault reported clearly."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from acquisition import messages
+from acquisition.bus import open_session
+from acquisition.config import ConfigError, parse
+from acquisition.daemon import Daemon
+from drivers.psd.psd_session import PsdStatus
+from tests.conftest import free_port, wait_for
+
+PSD = {"name": "psd", "kind": "psd", "adc": "ads1115", "twin": True,
+       "emitter_gpio": "/sys/class/gpio/gpio17/value", "baseline_m": 0.08,
+       "mount": [0.05, -0.12, -90.0], "reconnect_min_s": 0.05, "reconnect_max_s": 0.2}
+IR_SPI = {"name": "ir_spi", "kind": "ir_ranger", "model": "GP2Y0A02", "adc": "mcp3008",
+          "twin": True, "mount": [-0.05, -0.12, -90.0], "reconnect_min_s": 0.05,
+          "reconnect_max_s": 0.2}
+
+IR_IIO = {"name": "ir_iio", "kind": "ir_ranger", "model": "GP2Y0A02", "adc": "iio",
+          "iio_trigger": "hrtimer0", "buffered": True, "data_rate_sps": 250, "twin": True,
+          "mount": [-0.05, -0.12, -90.0], "reconnect_min_s": 0.05, "reconnect_max_s": 0.2}
+# an MCP3008 through the kernel's mcp320x driver (no sampling frequency: data_rate_sps 0)
+PSD_IIO = {**PSD, "name": "psd_iio", "adc": "iio", "data_rate_sps": 0,
+           "iio_device": "mcp3008", "rate_hz": 50.0}
+
+
+def config(tmp_path, *devices, **sim):
+    data = {"bus": {"prefix": f"p{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+            "sim": {"link_dir": str(tmp_path / "links"), **sim}, "device": list(devices)}
+    return parse(data, str(tmp_path / "inline.toml"))
+
+
+class Collector:
+    """Decoded samples of one key expression, with a condition to wait on."""
+
+    def __init__(self, session, key, msgtype):
+        self.items: list = []
+        self.lock = threading.Lock()
+        self.msgtype = msgtype
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample):
+        message = messages.deserialize(bytes(sample.payload.to_bytes()), self.msgtype)
+        with self.lock:
+            self.items.append(message)
+
+    def snapshot(self):
+        with self.lock:
+            return list(self.items)
+
+
+@pytest.fixture
+def running(tmp_path):
+    made = []
+
+    def start(cfg):
+        daemon = Daemon(cfg)
+        daemon.start()
+        client = open_session(cfg.bus, as_tool=True, wait_s=20)
+        made.append((daemon, client))
+        return daemon, client
+
+    yield start
+    for daemon, client in made:
+        client.close()
+        daemon.shutdown()
+
+
+def true_range(daemon, device_name, stamp_wall_ns):
+    """Distance along the sensor's axis in the twin's world at a published stamp."""
+    from sims.world import Pose2D
+
+    device = daemon.config.device(device_name)
+    x, y, yaw = device.mount
+    mono = stamp_wall_ns - daemon.clock.offset_ns
+    t = daemon.twins.clock.world_time(mono)
+    pose = daemon.twins.world.sensor_pose(Pose2D.from_degrees(x, y, yaw), t)
+    return float(daemon.twins.world.raycast(pose, [0.0], 10.0)[0])
+
+
+def test_psd_and_sharp_stream_ranges_that_match_the_world(tmp_path, running):
+    cfg = config(tmp_path, PSD, IR_SPI)
+    daemon, client = running(cfg)
+    prefix = cfg.bus.prefix
+    spots = Collector(client, f"{prefix}/psd/psd/spot", messages.PSD_SPOT)
+    psd_ranges = Collector(client, f"{prefix}/psd/psd/range", messages.RANGE)
+    ir_ranges = Collector(client, f"{prefix}/ir_ranger/ir_spi/range", messages.RANGE)
+    wait_for(lambda: len(spots.snapshot()) >= 50 and len(ir_ranges.snapshot()) >= 20, 15,
+             "PSD spots and Sharp ranges")
+    spot = spots.snapshot()[-1]
+    assert spot.status == PsdStatus.OK and spot.pulsed and spot.quality > 0.5
+    assert abs(spot.position) < 0.003
+    for message in psd_ranges.snapshot()[-20:]:
+        assert message.radiation_type == messages.Range.INFRARED
+        truth = true_range(daemon, "psd", messages.stamp_ns(message.header))
+        assert message.range == pytest.approx(truth, rel=0.02)
+        assert message.min_range < message.range < message.max_range
+    good = [m for m in ir_ranges.snapshot() if math.isfinite(m.range)]
+    assert len(good) >= 10
+    errors = [m.range / true_range(daemon, "ir_spi", messages.stamp_ns(m.header)) - 1
+              for m in good]
+    assert sorted(abs(e) for e in errors)[len(errors) // 2] < 0.06   # median within 6 %
+    # one reading per sensor update: never faster than the sensor's shortest period
+    stamps = [messages.stamp_ns(m.header) for m in ir_ranges.snapshot()]
+    gaps = [(b - a) / 1e9 for a, b in zip(stamps, stamps[1:], strict=False)]
+    assert min(gaps) > 0.0383 - 0.0096
+    snap = {d["name"]: d for d in daemon.status()["devices"]}
+    assert snap["psd"]["state"] == "STREAMING" and snap["psd"]["frames_bad"] == 0
+    assert snap["ir_spi"]["updates_seen"] + snap["ir_spi"]["updates_inferred"] >= 20
+
+
+def test_stuck_channel_is_saturated_not_a_position(tmp_path, running):
+    daemon, client = running(config(tmp_path, PSD))
+    spots = Collector(client, f"{daemon.config.bus.prefix}/psd/psd/spot", messages.PSD_SPOT)
+    wait_for(lambda: len(spots.snapshot()) >= 5, 10, "spots")
+    twin = daemon.twins.by_device["psd"].twin
+    twin.fault("stuck_channel", {"channel": "voltage1"})
+    wait_for(lambda: any(s.status == PsdStatus.SATURATED for s in spots.snapshot()), 5,
+             "a SATURATED spot")
+    saturated = [s for s in spots.snapshot() if s.status == PsdStatus.SATURATED]
+    assert all(math.isnan(s.position) and math.isnan(s.distance) for s in saturated)
+    assert daemon.devices["psd"].snapshot()["saturated"] >= 1
+    twin.fault("clear")
+    count = len(spots.snapshot())
+    wait_for(lambda: any(s.status == PsdStatus.OK for s in spots.snapshot()[count:]), 5,
+             "good spots again")
+
+
+def test_i2c_nack_reconnects_and_streams_again(tmp_path, running):
+    daemon, client = running(config(tmp_path, PSD))
+    device = daemon.devices["psd"]
+    wait_for(lambda: device.published >= 10, 10, "streaming")
+    daemon.twins.by_device["psd"].twin.fault("nack", {"count": 1})
+    wait_for(lambda: "not acknowledged" in device.last_error, 5, "the NACK reported")
+    wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 10,
+             "streaming again after the NACK")
+    assert "0x48" in device.last_error
+
+
+def test_chip_gone_backs_off_and_returns(tmp_path, running):
+    daemon, client = running(config(tmp_path, IR_SPI))
+    device = daemon.devices["ir_spi"]
+    wait_for(lambda: device.published >= 5, 10, "streaming")
+    twin = daemon.twins.by_device["ir_spi"].twin
+    twin.fault("remove_device")
+    wait_for(lambda: device.state == "BACKOFF", 5, "BACKOFF")
+    assert "MCP3008" in device.last_error
+    twin.fault("restore_device")
+    wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 10, "back")
+
+
+def test_unplugged_sensor_line_is_invalid_not_far(tmp_path, running):
+    daemon, client = running(config(tmp_path, IR_SPI))
+    ranges = Collector(client, f"{daemon.config.bus.prefix}/ir_ranger/ir_spi/range",
+                       messages.RANGE)
+    wait_for(lambda: len(ranges.snapshot()) >= 3, 10, "ranges")
+    daemon.twins.by_device["ir_spi"].twin.fault("unplug_channel", {"channel": "voltage0"})
+    count = len(ranges.snapshot())
+    wait_for(lambda: len(ranges.snapshot()) >= count + 10, 5, "ranges while unplugged")
+    late = ranges.snapshot()[count + 3:]
+    assert late and all(math.isnan(m.range) for m in late)
+
+
+@pytest.mark.parametrize(("change", "key", "text"), [
+    ({"channels": ["voltage0", "bogus"]}, "channels", "not an ADC channel"),
+    ({"rate_hz": 400.0}, "rate_hz", "at most"),
+    ({"good_signal_a": 1e-9}, "good_signal_a", "above min_signal_a"),
+    ({"i2c_address": 0x50}, "i2c_address", "between"),
+])
+def test_bad_psd_config_names_device_and_key(tmp_path, change, key, text):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**PSD, **change})
+    assert caught.value.device == "psd" and caught.value.key == key
+    assert text in str(caught.value)
+
+
+def test_two_kinds_on_one_converter_are_refused(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, PSD, {**IR_SPI, "adc": "ads1115", "channel": "voltage2"})
+    assert caught.value.key == "adc" and "one kind per converter" in str(caught.value)
+
+
+def test_one_channel_twice_is_refused(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, IR_SPI, {**IR_SPI, "name": "ir2"})
+    assert caught.value.device == "ir2" and "already used" in str(caught.value)
+
+
+def test_bad_calibration_table_is_refused(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**IR_SPI, "table": [[0.2, 1.0], [0.3, 2.0]]})
+    assert caught.value.key == "table" and "fall strictly" in str(caught.value)
+
+
+def test_iio_backends_buffered_sharp_and_one_shot_pulsed_psd(tmp_path, running):
+    cfg = config(tmp_path, IR_IIO, PSD_IIO)
+    daemon, client = running(cfg)
+    prefix = cfg.bus.prefix
+    ranges = Collector(client, f"{prefix}/ir_ranger/ir_iio/range", messages.RANGE)
+    spots = Collector(client, f"{prefix}/psd/psd_iio/range", messages.RANGE)
+    wait_for(lambda: len(ranges.snapshot()) >= 20 and len(spots.snapshot()) >= 20, 15,
+             "ranges through IIO")
+    good = [m for m in ranges.snapshot() if math.isfinite(m.range)]
+    errors = sorted(abs(m.range / true_range(daemon, "ir_iio", messages.stamp_ns(m.header)) - 1)
+                    for m in good)
+    assert errors and errors[len(errors) // 2] < 0.06
+    for message in spots.snapshot()[-10:]:
+        truth = true_range(daemon, "psd_iio", messages.stamp_ns(message.header))
+        assert message.range == pytest.approx(truth, rel=0.03)
+
+
+def test_iio_device_that_disappears_and_reappears(tmp_path, running):
+    daemon, client = running(config(tmp_path, IR_IIO))
+    device = daemon.devices["ir_iio"]
+    wait_for(lambda: device.published >= 5, 10, "streaming")
+    twin = daemon.twins.by_device["ir_iio"].twin
+    twin.fault("remove_device")
+    wait_for(lambda: device.state == "BACKOFF", 5, "BACKOFF")
+    assert "ads1015" in device.last_error or "went away" in device.last_error
+    twin.fault("restore_device", {"device_number": 3})   # enumerated under another number
+    wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 10, "back")
+    published = device.published
+    wait_for(lambda: device.published >= published + 5, 5, "publishing again")
+
+
+def test_buffered_iio_needs_a_trigger(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**IR_IIO, "iio_trigger": ""})
+    assert caught.value.key == "iio_trigger"

@@ -1,0 +1,494 @@
+"""Linux IIO backend: scan types and layouts against hand-packed bytes, device lookup, and the
+driver against the fake IIO tree (one-shot, buffered, device gone and back)."""
+
+import errno
+import os
+import re
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from drivers.adc.iio import (
+    UNKNOWN_RAW_MAX,
+    IioAdc,
+    ScanLayout,
+    ScanType,
+    errno_error,
+    find_device,
+    parse_scan_type,
+)
+from drivers.errors import DeviceNotFound, ProtocolError, TransportError
+from sims.analog import AnalogInputs
+from sims.iio_tree import FakeIioDevice
+from tests.conftest import wait_for
+
+ADS_LSB_V = 2.048 / 32768          # PGA +-2.048 V (gain index 2)
+MCP_LSB_V = 3.3 / 1024
+
+
+# --- scan types -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("le:s12/16>>4", ScanType(False, True, 12, 16, 4)),
+    ("be:u10/16>>6", ScanType(True, False, 10, 16, 6)),
+    ("le:s16/16>>0", ScanType(False, True, 16, 16, 0)),
+    ("le:s64/64>>0\n", ScanType(False, True, 64, 64, 0)),
+    ("be:s24/32>>8", ScanType(True, True, 24, 32, 8)),
+    ("le:s16/16X2>>0", ScanType(False, True, 16, 16, 0, repeat=2)),
+    ("le:u8/8", ScanType(False, False, 8, 8, 0)),
+])
+def test_parse_scan_type(text, expected):
+    assert parse_scan_type(text) == expected
+
+
+def test_scan_type_round_trips_and_ranges():
+    assert str(parse_scan_type("le:s16/16X2>>0")) == "le:s16/16X2>>0"
+    assert str(parse_scan_type("be:u10/16>>6")) == "be:u10/16>>6"
+    s12 = parse_scan_type("le:s12/16>>4")
+    assert (s12.raw_min, s12.raw_max, s12.size) == (-2048, 2047, 2)
+    u10 = parse_scan_type("be:u10/16>>6")
+    assert (u10.raw_min, u10.raw_max) == (0, 1023)
+    assert parse_scan_type("le:s16/16X2>>0").size == 4
+
+
+@pytest.mark.parametrize("text", [
+    "", "le:s12", "xe:s12/16>>4", "le:x12/16>>4", "le:s12/12>>0", "le:s17/16>>0",
+    "le:s12/16>>5", "le:s0/16>>0", "le:s16/16X0>>0", "le s16/16>>0",
+])
+def test_malformed_scan_types_are_refused(text):
+    with pytest.raises(ValueError, match=re.escape(repr(text))):
+        parse_scan_type(text)
+
+
+# --- scan layouts ---------------------------------------------------------------------------
+
+
+def test_layout_pads_u16_before_u32():
+    layout = ScanLayout([("a", 0, parse_scan_type("le:u16/16>>0")),
+                         ("b", 1, parse_scan_type("le:u32/32>>0"))])
+    assert [e.offset for e in layout.elements] == [0, 4]
+    assert layout.scan_bytes == 8
+
+
+def test_layout_s16_with_timestamp_is_16_bytes():
+    layout = ScanLayout([("timestamp", 8, parse_scan_type("le:s64/64>>0")),
+                         ("voltage0", 4, parse_scan_type("le:s16/16>>0"))])
+    assert [(e.name, e.offset) for e in layout.elements] == [("voltage0", 0), ("timestamp", 8)]
+    assert layout.scan_bytes == 16
+
+
+def test_layout_of_iio_devbuf_example():
+    """Documentation/iio/iio_devbuf.rst: u16, u32, u32, u64 -> 0, 4, 8, 16; 24 bytes."""
+    types = ["be:u16/16>>0", "be:u32/32>>0", "be:u32/32>>0", "be:u64/64>>0"]
+    layout = ScanLayout([(f"ch{i}", i, parse_scan_type(t)) for i, t in enumerate(types)])
+    assert [e.offset for e in layout.elements] == [0, 4, 8, 16]
+    assert layout.scan_bytes == 24
+    both_ends = ScanLayout([("ch0", 0, parse_scan_type(types[0])),
+                            ("ch3", 3, parse_scan_type(types[3]))])
+    assert [e.offset for e in both_ends.elements] == [0, 8] and both_ends.scan_bytes == 16
+
+
+def test_layout_pads_the_scan_to_its_largest_element():
+    layout = ScanLayout([("a", 0, parse_scan_type("le:u32/32>>0")),
+                         ("b", 1, parse_scan_type("le:u8/8>>0"))])
+    assert layout.scan_bytes == 8
+
+
+def test_decode_signed_shifted_big_endian():
+    layout = ScanLayout([("v", 0, parse_scan_type("be:s12/16>>4"))])
+    data = b"".join(struct.pack(">h", v << 4) for v in (-5, 0, 2047, -2048))
+    values, used = layout.decode(data)
+    assert used == 8
+    assert values["v"].tolist() == [-5, 0, 2047, -2048]
+
+
+def test_decode_masks_bits_above_realbits():
+    layout = ScanLayout([("v", 0, parse_scan_type("be:u10/16>>6"))])
+    word = (1000 << 6) | 0x3F      # junk in the low bits is shifted out
+    values, _ = layout.decode(struct.pack(">H", word | 0))
+    assert values["v"].tolist() == [1000]
+    layout12 = ScanLayout([("v", 0, parse_scan_type("le:u12/16>>0"))])
+    values, _ = layout12.decode(struct.pack("<H", 0xF000 | 1234))   # status bits on top
+    assert values["v"].tolist() == [1234]
+
+
+def test_decode_little_endian_channel_with_timestamp_and_partial_scan():
+    layout = ScanLayout([("voltage0", 4, parse_scan_type("le:s16/16>>0")),
+                         ("timestamp", 8, parse_scan_type("le:s64/64>>0"))])
+    scans = [(-32768, 1_000_000_001), (12345, -5), (32767, 2**62)]
+    data = b"".join(struct.pack("<h6xq", code, stamp) for code, stamp in scans)
+    values, used = layout.decode(data + b"\x01\x02\x03")
+    assert used == 48
+    assert values["voltage0"].tolist() == [c for c, _ in scans]
+    assert values["timestamp"].tolist() == [s for _, s in scans]
+    assert values["timestamp"].dtype == np.int64
+
+
+def test_decode_24_in_32_big_endian_and_repeat():
+    layout = ScanLayout([("v", 0, parse_scan_type("be:s24/32>>8")),
+                         ("xy", 1, parse_scan_type("le:s16/16X2>>0"))])
+    assert layout.scan_bytes == 8
+    data = struct.pack(">i", -70000 << 8) + struct.pack("<hh", -3, 4)
+    values, used = layout.decode(data * 2)
+    assert used == 16
+    assert values["v"].tolist() == [-70000, -70000]
+    assert values["xy"].tolist() == [[-3, 4], [-3, 4]]
+
+
+def test_decode_u64_stays_unsigned_and_empty_buffers_decode_to_nothing():
+    layout = ScanLayout([("n", 0, parse_scan_type("le:u64/64>>0"))])
+    values, used = layout.decode(struct.pack("<Q", 2**64 - 1))
+    assert values["n"].tolist() == [2**64 - 1] and used == 8
+    values, used = layout.decode(b"\x00" * 7)
+    assert values["n"].tolist() == [] and used == 0
+
+
+# --- finding devices ------------------------------------------------------------------------
+
+
+def _device(root, entry, name):
+    path = root / entry
+    path.mkdir(parents=True)
+    (path / "name").write_text(f"{name}\n")
+    return str(path)
+
+
+def test_find_device_by_name_lowest_number_first(tmp_path):
+    _device(tmp_path, "iio:device0", "mcp3008")
+    _device(tmp_path, "iio:device10", "ads1015")
+    second = _device(tmp_path, "iio:device2", "ads1015")
+    _device(tmp_path, "trigger0", "ads1015")
+    assert find_device("ads1015", str(tmp_path)) == second
+    assert find_device("iio:device10", str(tmp_path)) == str(tmp_path / "iio:device10")
+
+
+def test_find_device_not_found_lists_what_is_there(tmp_path):
+    _device(tmp_path, "iio:device0", "mcp3008")
+    _device(tmp_path, "iio:device1", "ads1015")
+    with pytest.raises(DeviceNotFound, match=r"found: iio:device0 \(mcp3008\), "
+                                             r"iio:device1 \(ads1015\)"):
+        find_device("bmp280", str(tmp_path))
+    with pytest.raises(DeviceNotFound, match="iio:device7"):
+        find_device("iio:device7", str(tmp_path))
+    with pytest.raises(DeviceNotFound, match="does not exist"):
+        find_device("ads1015", str(tmp_path / "absent"))
+
+
+# --- a hand-made tree: offsets, bad content, error translation ------------------------------
+
+
+def _plain_device(tmp_path, raw="100", offset="-10", scale="2.5"):
+    path = tmp_path / "iio:device0"
+    path.mkdir()
+    (path / "name").write_text("adc\n")
+    (path / "in_voltage0_raw").write_text(f"{raw}\n")
+    if offset is not None:
+        (path / "in_voltage0_offset").write_text(f"{offset}\n")
+    if scale is not None:
+        (path / "in_voltage_scale").write_text(f"{scale}\n")
+    return path
+
+
+def test_offset_and_shared_scale(tmp_path):
+    _plain_device(tmp_path)
+    adc = IioAdc("adc", iio_root=str(tmp_path))
+    adc.open()
+    sample = adc.read("voltage0")
+    assert sample.raw == 100
+    assert sample.volts == pytest.approx((100 - 10) * 2.5 / 1000)
+    assert not sample.saturated and adc.scale("voltage0").raw_max == UNKNOWN_RAW_MAX
+    assert adc.max_rate_sps == float("inf")          # no sampling_frequency: on demand
+    with pytest.raises(ValueError, match="no channel 'voltage5'"):
+        adc.read("voltage5")
+    adc.close()
+
+
+def test_bits_give_the_code_range_of_a_driver_without_scan_elements(tmp_path):
+    _plain_device(tmp_path, raw="1023", offset=None)
+    adc = IioAdc("adc", iio_root=str(tmp_path), bits=10)
+    adc.open()
+    assert adc.read("voltage0").saturated
+    assert adc.scale("voltage0").raw_max == 1023
+
+
+def test_non_integer_raw_is_a_protocol_error(tmp_path):
+    _plain_device(tmp_path, raw="12a")
+    adc = IioAdc("adc", iio_root=str(tmp_path))
+    adc.open()
+    with pytest.raises(ProtocolError, match="not an integer"):
+        adc.read("voltage0")
+
+
+def test_missing_scale_is_a_protocol_error_at_open(tmp_path):
+    _plain_device(tmp_path, scale=None)
+    adc = IioAdc("adc", iio_root=str(tmp_path))
+    with pytest.raises(ProtocolError, match="no scale for voltage0"):
+        adc.open()
+    with pytest.raises(TransportError, match="not open"):
+        adc.read("voltage0")
+
+
+def test_errno_translation():
+    def err(code):
+        return OSError(code, os.strerror(code))
+    assert isinstance(errno_error("p", err(errno.ENODEV)), DeviceNotFound)
+    assert isinstance(errno_error("p", err(errno.ENOENT)), DeviceNotFound)
+    busy = errno_error("p", err(errno.EBUSY))
+    assert type(busy) is TransportError and "buffered capture is running" in str(busy)
+    assert type(errno_error("p", err(errno.EIO))) is TransportError
+    assert isinstance(errno_error("p", err(errno.EINVAL), written="3"), ValueError)
+    assert type(errno_error("p", err(errno.EINVAL))) is TransportError
+
+
+def test_stream_needs_a_buffer(tmp_path):
+    _plain_device(tmp_path)
+    adc = IioAdc("adc", iio_root=str(tmp_path))
+    adc.open()
+    with pytest.raises(ValueError, match="no buffered capture"):
+        adc.start_stream(("voltage0",), 100)
+
+
+# --- against the fake tree ------------------------------------------------------------------
+
+VOLTS = (1.0, 0.25, 1.5, 0.5)
+
+
+@pytest.fixture
+def pins():
+    inputs = AnalogInputs(seed=3)
+    for pin, volts in enumerate(VOLTS):
+        inputs.connect(pin, lambda mono_ns, v=volts: v)
+    return inputs
+
+
+@pytest.fixture
+def ads(tmp_path, pins):
+    with FakeIioDevice(str(tmp_path / "iio"), str(tmp_path / "dev"), pins) as fake:
+        yield fake
+
+
+@pytest.fixture
+def mcp(tmp_path, pins):
+    with FakeIioDevice(str(tmp_path / "iio"), str(tmp_path / "dev"), pins, template="mcp3008",
+                       device_number=1) as fake:
+        yield fake
+
+
+def _adc(fake, **kwargs):
+    return IioAdc(fake.template, iio_root=fake.root, dev_dir=fake.dev_dir, **kwargs)
+
+
+@pytest.fixture
+def open_adc():
+    opened = []
+
+    def make(fake, **kwargs):
+        adc = _adc(fake, **kwargs)
+        adc.open()
+        opened.append(adc)
+        return adc
+
+    yield make
+    for adc in opened:
+        adc.close()
+
+
+def test_ads1015_one_shot_single_ended_and_differential(ads, open_adc):
+    adc = open_adc(ads)
+    assert adc.channels() == ("voltage0", "voltage1", "voltage2", "voltage3",
+                              "voltage0-voltage1", "voltage0-voltage3", "voltage1-voltage3",
+                              "voltage2-voltage3")
+    assert "iio:device0" in adc.description and adc.max_rate_sps == 128
+    expected = {"voltage0": 1.0, "voltage1": 0.25, "voltage2": 1.5, "voltage3": 0.5,
+                "voltage0-voltage1": 0.75, "voltage0-voltage3": 0.5,
+                "voltage1-voltage3": -0.25, "voltage2-voltage3": 1.0}
+    for channel, volts in expected.items():
+        before = time.monotonic_ns()
+        sample = adc.read(channel)
+        assert sample.volts == pytest.approx(volts, abs=ADS_LSB_V), channel
+        assert not sample.saturated
+        assert before <= sample.stamp_mono_ns <= time.monotonic_ns()
+    scale = adc.scale("voltage0")
+    assert (scale.scale_v, scale.raw_min, scale.raw_max) == (ADS_LSB_V, -32768, 32767)
+
+
+def test_ads1015_stuck_pin_saturates_and_unplugged_pin_reads_zero(ads, pins, open_adc):
+    adc = open_adc(ads)
+    pins.stick(0)
+    stuck = wait_for(lambda: (s := adc.read("voltage0")).saturated and s, 2, "a stuck code")
+    assert stuck.raw == 32767 and stuck.volts == pytest.approx(2.048, abs=ADS_LSB_V)
+    pins.stick(1, -5.0)
+    low = wait_for(lambda: (s := adc.read("voltage1")).saturated and s, 2, "a bottom code")
+    assert low.raw == -32768
+    pins.unplug(2)
+    floating = wait_for(lambda: abs((s := adc.read("voltage2")).volts) < 0.02 and s, 2,
+                        "the floating pin")
+    assert not floating.saturated
+
+
+def test_sampling_frequency_is_set_and_checked(ads, open_adc):
+    adc = open_adc(ads, sampling_frequency=860)
+    assert adc.max_rate_sps == 860
+    with open(os.path.join(ads.path, "in_voltage2-voltage3_sampling_frequency")) as handle:
+        assert handle.read() == "860\n"
+    with pytest.raises(ValueError, match="allows 8 16 32 64 128 250 475 860"):
+        open_adc(ads, sampling_frequency=100)
+
+
+def test_mcp3008_shared_scales(mcp, open_adc):
+    adc = open_adc(mcp)
+    assert len(adc.channels()) == 16
+    assert adc.scale("voltage3").scale_v == pytest.approx(MCP_LSB_V)
+    assert adc.scale("voltage1-voltage0").scale_v == pytest.approx(MCP_LSB_V)  # in_voltage-voltage
+    assert adc.read("voltage0").volts == pytest.approx(1.0, abs=MCP_LSB_V)
+    assert adc.read("voltage2-voltage3").volts == pytest.approx(1.0, abs=MCP_LSB_V)
+    assert adc.read("voltage1-voltage0").raw == 0       # pseudo-differential: no negative codes
+    assert adc.read("voltage6").volts == pytest.approx(0.0, abs=0.01)   # unconnected: floats
+    assert not adc.read("voltage0").saturated
+
+
+def test_mcp3008_saturation_needs_bits(mcp, pins, open_adc):
+    adc = open_adc(mcp, bits=10)
+    pins.stick(4)
+    sample = wait_for(lambda: (s := adc.read("voltage4")).saturated and s, 2, "a top code")
+    assert sample.raw == 1023
+
+
+def _collect(adc, count, timeout_s=5.0):
+    samples = []
+    deadline = time.monotonic() + timeout_s
+    while len(samples) < count:
+        if time.monotonic() > deadline:
+            pytest.fail(f"only {len(samples)} of {count} samples in {timeout_s} s")
+        samples += adc.read_stream(0.1)
+    return samples
+
+
+def test_buffered_capture_at_860_sps(ads, open_adc):
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0",), 860)
+    first = _collect(adc, 1)
+    start = time.monotonic()
+    samples = first + _collect(adc, 172)             # 0.2 s worth
+    while time.monotonic() - start < 0.25:
+        samples += adc.read_stream(0.05)
+    elapsed = time.monotonic() - start
+    received = len(samples) - len(first)
+    assert 0.6 * 860 * elapsed < received < 1.3 * 860 * elapsed + 10
+    stamps = np.array([s.stamp_mono_ns for s in samples])
+    assert np.all(np.diff(stamps) > 0)
+    assert np.all(np.abs(np.diff(stamps) - 1e9 / 860) <= 1)     # spaced 1/rate
+    assert 0 < time.monotonic_ns() - stamps[-1] < 1e9            # CLOCK_MONOTONIC, recent
+    assert {s.channel for s in samples} == {"voltage0"}
+    assert all(abs(s.volts - 1.0) <= ADS_LSB_V and not s.saturated for s in samples)
+    with open(os.path.join(ads.path, "current_timestamp_clock")) as handle:
+        assert handle.read().strip() == "monotonic"
+    adc.stop_stream()
+    wait_for(lambda: not ads.capturing, 2, "the capture to stop")
+
+
+def test_realtime_stamps_are_mapped_to_monotonic(ads, open_adc):
+    """A kernel without current_timestamp_clock stamps with CLOCK_REALTIME."""
+    os.unlink(os.path.join(ads.path, "current_timestamp_clock"))
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage3",), 250)
+    samples = _collect(adc, 5)
+    assert abs(time.monotonic_ns() - samples[-1].stamp_mono_ns) < 0.5e9
+    assert samples[-1].volts == pytest.approx(0.5, abs=ADS_LSB_V)
+
+
+def test_trigger_rate_is_set_when_the_trigger_has_one(ads, open_adc, tmp_path):
+    trigger = tmp_path / "iio" / "trigger0"
+    trigger.mkdir()
+    (trigger / "name").write_text("hrtimer0\n")
+    (trigger / "sampling_frequency").write_text("100\n")
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0-voltage1",), 475)
+    assert (trigger / "sampling_frequency").read_text() == "475\n"
+    with open(os.path.join(ads.path, "trigger", "current_trigger")) as handle:
+        assert handle.read() == "hrtimer0\n"
+    samples = _collect(adc, 3)
+    assert samples[0].volts == pytest.approx(0.75, abs=ADS_LSB_V)
+
+
+def test_two_channels_are_refused_clearly(ads, open_adc):
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0", "voltage1"), 860)
+    wait_for(lambda: ads.errors, 2, "the twin to refuse the scan")
+    assert "one channel at a time" in ads.errors[0]
+    with pytest.raises(TransportError, match="switched off behind our back"):
+        _collect(adc, 1, timeout_s=2)
+
+
+def test_a_stream_without_trigger_is_refused(ads, open_adc):
+    adc = open_adc(ads)
+    adc.start_stream(("voltage0",), 128)
+    wait_for(lambda: ads.errors, 2, "the twin to refuse the scan")
+    assert "no trigger" in ads.errors[0]
+    with pytest.raises(TransportError, match="needs a trigger"):
+        _collect(adc, 1, timeout_s=2)
+
+
+def test_restarting_a_stream_left_running(ads, open_adc):
+    """A stream left enabled (by a crashed process) is disabled before reconfiguring."""
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0",), 860)
+    _collect(adc, 2)
+    other = open_adc(ads, trigger="hrtimer0")
+    adc.stop_stream()
+    with open(os.path.join(ads.path, "buffer0", "enable"), "w") as handle:
+        handle.write("1\n")                      # as a crashed process leaves it
+    other.start_stream(("voltage2",), 250)
+    samples = _collect(other, 20)
+    assert samples[-1].channel == "voltage2"
+    assert samples[-1].volts == pytest.approx(1.5, abs=ADS_LSB_V)
+    assert ads.errors == []
+
+
+def test_a_quick_restart_on_another_channel_reads_only_the_new_channel(ads, open_adc):
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0",), 860)
+    wait_for(lambda: ads.queued_scans >= 5, 2, "unread scans")
+    adc.stop_stream()                             # with scans left unread
+    adc.start_stream(("voltage3",), 860)
+    samples = _collect(adc, 50)
+    assert all(s.volts == pytest.approx(0.5, abs=ADS_LSB_V) for s in samples)
+    assert all(s.channel == "voltage3" for s in samples)
+
+
+def test_fifo_overrun_when_not_reading(ads, open_adc):
+    adc = open_adc(ads, trigger="hrtimer0", buffer_length=16)
+    adc.start_stream(("voltage0",), 860)
+    wait_for(lambda: ads.dropped_scans > 10, 3, "scans to be dropped")
+    assert ads.queued_scans == 16
+    samples = adc.read_stream(1.0)
+    assert len(samples) == 16                     # the full kfifo, nothing more
+    stamps = [s.stamp_mono_ns for s in samples]
+    assert stamps == sorted(stamps)
+
+
+def test_read_after_remove_and_open_after_restore(ads, open_adc):
+    adc = open_adc(ads)
+    assert adc.read("voltage0").volts == pytest.approx(1.0, abs=ADS_LSB_V)
+    ads.remove()
+    with pytest.raises(DeviceNotFound):
+        adc.read("voltage0")
+    with pytest.raises(DeviceNotFound, match="found: none"):
+        adc.open()
+    ads.restore(device_number=3)
+    adc.open()
+    assert "iio:device3" in adc.description
+    assert adc.read("voltage0").volts == pytest.approx(1.0, abs=ADS_LSB_V)
+
+
+def test_stream_ends_with_device_not_found_when_the_device_goes(ads, open_adc):
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0",), 860)
+    _collect(adc, 2)
+    ads.remove()
+    with pytest.raises(DeviceNotFound, match="went away"):
+        _collect(adc, 10_000, timeout_s=3)
+    adc.close()                                   # enable is gone: closing still works
