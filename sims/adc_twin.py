@@ -52,10 +52,13 @@ class AdcTwin:
         if backend == "iio":
             from sims.iio_tree import FakeIioDevice
 
+            # named by driver (its template), or iio:deviceN (an ADS1115 numbered N)
             template = iio_device if iio_device in ("ads1015", "mcp3008") else "ads1015"
+            number = iio_device.removeprefix("iio:device")
             self._iio = FakeIioDevice(
                 os.path.join(sysroot, IIO_DIR), os.path.join(sysroot, "dev"), self.pins,
                 template=template, sampling_frequency=sampling_frequency or 128.0, seed=seed,
+                device_number=int(number) if number.isdigit() else 0,
                 file_rate_hz=max(sampling_frequency, 100.0))
         elif backend == "ads1115":
             from sims.ads1115_twin import EmulatedAds1115, FakeSMBus

@@ -3,9 +3,12 @@
 One session owns one converter and every PSD wired to it, and measures them in turn at
 ``rate_hz``. A measurement of one PSD:
 
-* **pulsed** (an emitter line is configured): emitter on, wait ``settle_s``, read electrode 1
-  and 2; emitter off, wait, read both again. Signal = on - off per electrode, which cancels
-  dark current and ambient light (synchronous detection); background = the off pair.
+* **pulsed** (an emitter line is configured): read electrode 1 and 2 with the emitter off
+  (it has been off since the end of the previous measurement, at least ``settle_s``), switch
+  it on, wait ``settle_s``, read both again, switch it off. Signal = on - off per electrode,
+  which cancels dark current and ambient light (synchronous detection); background = the off
+  pair. Reading the off pair first, after the idle part of the cycle, saves a wake-up per
+  measurement (a wake-up costs about 45 us of CPU on a virtual machine).
 * **continuous**: read both electrodes and subtract the calibrated dark currents at the
   current temperature. Ambient light is not cancelled and biases the centroid toward the
   centre (the chapter's systematic error); the quality figure still reports it.
@@ -128,6 +131,7 @@ class PsdSession:
                                                    "off_device": 0, "overruns": 0})
                        for s in sensors}
         self._next_ns = 0
+        self._off_since_ns: dict[str, int] = {}
 
     def open(self) -> None:
         self.adc.open()
@@ -136,10 +140,11 @@ class PsdSession:
                 if sensor.emitter is not None:
                     sensor.emitter.open()
                     sensor.emitter.set(False)
+                    self._off_since_ns[sensor.name] = time.monotonic_ns()
         except Exception:
             self.close()
             raise
-        self._next_ns = time.monotonic_ns()
+        self._next_ns = time.monotonic_ns() + int(self.settle_s * 1e9)
 
     def close(self) -> None:
         for sensor in self.sensors:
@@ -171,12 +176,15 @@ class PsdSession:
         r = sensor.transimpedance_ohm
         temperature = sensor.temperature_c()
         if sensor.emitter is not None:
+            off_for_s = (time.monotonic_ns() - self._off_since_ns.get(sensor.name, 0)) / 1e9
+            if off_for_s < self.settle_s:
+                self.sleep(self.settle_s - off_for_s)
+            off1, off2 = self._pair(sensor)
             sensor.emitter.set(True)
             self.sleep(self.settle_s)
             on1, on2 = self._pair(sensor)
             sensor.emitter.set(False)
-            self.sleep(self.settle_s)
-            off1, off2 = self._pair(sensor)
+            self._off_since_ns[sensor.name] = time.monotonic_ns()
             samples = (on1, on2, off1, off2)
             signal1 = (on1.volts - off1.volts) / r
             signal2 = (on2.volts - off2.volts) / r

@@ -20,7 +20,7 @@ def test_built_in_robot_streams_every_device_and_stops_cleanly():
                 replies = session.liveliness().get("robot/**", timeout=2)
                 return {str(r.ok.key_expr) for r in replies if r.ok is not None}
 
-            wait_for(lambda: tokens() == names, 30, "all eight devices streaming")
+            wait_for(lambda: tokens() == names, 30, "every device streaming")
         assert daemon.stop(signal.SIGTERM) == 0
     finally:
         daemon.close()

@@ -1,0 +1,208 @@
+"""ADC backends and the PSD daemon: samples per second through each backend against the
+converter's own rate, and daemon CPU with two pulsed PSDs at 100 Hz.
+
+* Backends, in-process against their twins: ADS1115 single-shot at 860 SPS (the chip's top
+  rate) on a 400 kHz bus; the same driver with instant conversions, no wire time and no
+  sleeps (the driver's own capacity, which must be >= 10x the 860 SPS it will ever get);
+  MCP3008 at 1 MHz (its clock allows 41 667 three-byte reads a second); IIO one-shot reads
+  of a fake sysfs tree; IIO buffered capture at 860 SPS and the scan decoder alone.
+* Daemon CPU: `percept sim` serves two PSD heads, each on its own IIO converter (files and a
+  FIFO, so the twins run in another process), with pulsed emitters at 100 Hz; `percept run`
+  reads them; baseline: the same daemon with no devices.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import tempfile
+import time
+
+from bench.common import cpu_seconds, free_port, percept, stop
+from drivers.adc.ads1115 import Ads1115Adc
+from drivers.adc.iio import IioAdc, ScanLayout, parse_scan_type
+from drivers.adc.mcp3008 import Mcp3008Adc
+from sims.ads1115_twin import EmulatedAds1115, FakeSMBus
+from sims.analog import AnalogInputs
+from sims.iio_tree import FakeIioDevice
+from sims.mcp3008_twin import EmulatedMcp3008, FakeSpiDev
+
+WINDOW_S = 2.0
+
+
+def _pins() -> AnalogInputs:
+    pins = AnalogInputs(seed=1)
+    pins.connect(0, lambda t: 1.234)
+    return pins
+
+
+def _rate(read, window_s: float = WINDOW_S) -> float:
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < window_s:
+        read()
+        n += 1
+    return n / (time.perf_counter() - start)
+
+
+def ads1115(time_scale: float, clock_hz: int, no_sleep: bool) -> float:
+    bus = FakeSMBus(clock_hz=clock_hz)
+    bus.attach(0x48, EmulatedAds1115(_pins(), time_scale=time_scale))
+    name = f"bench-{os.getpid()}-{time_scale}-{clock_hz}"
+    url = bus.publish(name)
+    kwargs = {"sleep": lambda s: None} if no_sleep else {}
+    adc = Ads1115Adc(url, data_rate_sps=860, **kwargs)
+    try:
+        adc.open()
+        return _rate(lambda: adc.read("voltage0"))
+    finally:
+        adc.close()
+        bus.close()
+
+
+def mcp3008() -> float:
+    dev = FakeSpiDev(EmulatedMcp3008(_pins(), vref_v=3.3))
+    url = dev.publish(f"bench-{os.getpid()}")
+    adc = Mcp3008Adc(url, vref_v=3.3, speed_hz=1_000_000)
+    try:
+        adc.open()
+        return _rate(lambda: adc.read("voltage0"))
+    finally:
+        adc.close()
+        dev.close()
+
+
+def iio_one_shot(tmp: str) -> float:
+    with FakeIioDevice(f"{tmp}/sys", f"{tmp}/dev", _pins(), sampling_frequency=860):
+        adc = IioAdc("ads1015", iio_root=f"{tmp}/sys", dev_dir=f"{tmp}/dev")
+        adc.open()
+        try:
+            return _rate(lambda: adc.read("voltage0"))
+        finally:
+            adc.close()
+
+
+def iio_buffered(tmp: str) -> tuple[float, int]:
+    with FakeIioDevice(f"{tmp}/sys", f"{tmp}/dev", _pins(), sampling_frequency=860) as fake:
+        adc = IioAdc("ads1015", iio_root=f"{tmp}/sys", dev_dir=f"{tmp}/dev", trigger="t0")
+        adc.open()
+        try:
+            adc.start_stream(("voltage0",), 860)
+            n, start = 0, time.perf_counter()
+            while time.perf_counter() - start < 3.0:
+                n += len(adc.read_stream(0.1))
+            return n / (time.perf_counter() - start), fake.dropped_scans
+        finally:
+            adc.close()
+
+
+def decoder() -> float:
+    layout = ScanLayout([("in_voltage0", 0, parse_scan_type("le:s16/16>>0")),
+                         ("in_timestamp", 8, parse_scan_type("le:s64/64>>0"))])
+    scans = b"".join(struct.pack("<h6xq", i % 30000, i) for i in range(64))
+    layout.decode(scans)
+    return _rate(lambda: layout.decode(scans), 1.0) * 64
+
+
+# --- daemon CPU --------------------------------------------------------------------------
+PSD_COMMON = ('kind = "psd"\nadc = "iio"\ndata_rate_sps = 860\n'
+              'emitter_gpio = "/sys/class/gpio/gpio17/value"\nbaseline_m = 0.08\n'
+              'rate_hz = 100.0\ntwin_signal_at_1m_a = 2e-6\n')
+
+
+def _sim_config(path: str) -> None:
+    with open(path, "w") as f:
+        f.write(f'[sim]\nlink_dir = "{os.path.dirname(path)}/links"\n'
+                f'[[device]]\nname = "psd_a"\n{PSD_COMMON}iio_device = "iio:device0"\n'
+                'twin = true\n'
+                'mount = [0.05, -0.12, -90.0]\n'
+                f'[[device]]\nname = "psd_b"\n{PSD_COMMON}iio_device = "iio:device1"\n'
+                'twin = true\n'
+                'mount = [0.05, 0.12, 90.0]\n')
+
+
+def _daemon_config(path: str, roots: dict[str, str]) -> None:
+    lines = [f'[bus]\nprefix = "adcbench"\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n']
+    for number, (name, root) in enumerate(roots.items()):
+        lines.append(f'[[device]]\nname = "{name}"\n{PSD_COMMON}'
+                     f'iio_device = "iio:device{number}"\n'
+                     f'iio_root = "{root}/sys/bus/iio/devices"\niio_dev_dir = "{root}/dev"\n'
+                     f'emitter_gpio = "{root}/sys/class/gpio/gpio17/value"\n'.replace(
+                         'emitter_gpio = "/sys/class/gpio/gpio17/value"\n', "", 1))
+    with open(path, "w") as f:
+        f.write("".join(lines))
+
+
+def _measure(config: str, window_s: float = 15.0) -> tuple[float, dict]:
+    daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(3.0)
+        start_cpu, start = cpu_seconds(daemon.pid), time.monotonic()
+        time.sleep(window_s)
+        used = (cpu_seconds(daemon.pid) - start_cpu) / (time.monotonic() - start)
+        status = percept("status", "--config", config, "--json", stdout=subprocess.PIPE)
+        out, _ = status.communicate(timeout=20)
+        snapshot = json.loads(out) if status.returncode == 0 else {"devices": []}
+    finally:
+        stop(daemon)
+    return used, snapshot
+
+
+def daemon_cpu(tmp: str) -> dict:
+    sim_config = f"{tmp}/sim.toml"
+    _sim_config(sim_config)
+    sim = percept("sim", "--config", sim_config, stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                  text=True)
+    try:
+        assert sim.stdout is not None
+        roots = {}
+        for _ in range(2):
+            entry = json.loads(sim.stdout.readline())
+            roots[entry["name"]] = entry["port"]
+        busy, idle = f"{tmp}/busy.toml", f"{tmp}/idle.toml"
+        _daemon_config(busy, roots)
+        _daemon_config(idle, {})
+        idle_cpu, _ = _measure(idle)
+        busy_cpu, snapshot = _measure(busy)
+    finally:
+        stop(sim)
+    return {"idle": idle_cpu, "busy": busy_cpu, "devices": snapshot["devices"]}
+
+
+def main() -> None:
+    tmp = tempfile.mkdtemp(prefix="percept-adc-", dir="/dev/shm" if os.path.isdir("/dev/shm")
+                           else None)
+    print("samples per second through each backend, against its twin")
+    rows = [
+        ("ADS1115 single-shot, 860 SPS, 400 kHz I2C", ads1115(1.0, 400_000, False), 860,
+         "the chip's 860 SPS"),
+        ("ADS1115 driver capacity (instant twin)", ads1115(0.0, 0, True), 860,
+         "the chip's 860 SPS (target >= 10x)"),
+        ("MCP3008 at 1 MHz SPI", mcp3008(), 41_667, "its clock: 41 667 reads/s"),
+        ("IIO one-shot sysfs reads (ads1015 tree)", iio_one_shot(f"{tmp}/one"), 860,
+         "the chip's 860 SPS"),
+    ]
+    buffered, dropped = iio_buffered(f"{tmp}/buf")
+    rows.append(("IIO buffered capture at 860 SPS", buffered, 860, f"requested ({dropped} "
+                 "scans dropped)"))
+    rows.append(("IIO scan decoder, 64-scan reads", decoder(), 860, "the chip's 860 SPS"))
+    for label, rate, base, what in rows:
+        print(f"{label:<44} {rate:>12,.0f} /s  {rate / base:>8.1f}x {what}")
+    r = daemon_cpu(tmp)
+    devices = r["devices"]
+    rate = sum(d["rate_hz"] for d in devices)
+    print("\ndaemon CPU, % of one core (twins in another process)")
+    print(f"{'daemon with no devices (baseline)':<44} {100 * r['idle']:>6.2f} %")
+    print(f"{f'two pulsed PSDs over IIO ({rate:.0f} measurements/s)':<44} "
+          f"{100 * r['busy']:>6.2f} %   (target < 3 %)")
+    bad = [d["name"] for d in devices if d["state"] != "STREAMING"]
+    if bad or not devices:
+        print(f"WARNING: not streaming: {bad or 'no devices'}")
+    for d in devices:
+        print(f"  {d['name']}: {d['rate_hz']} Hz, frames good {d['frames_good']}, "
+              f"bad {d['frames_bad']}, status {d.get('psd_status')}")
+
+
+if __name__ == "__main__":
+    main()
