@@ -21,6 +21,7 @@ class GpioLine:
     def __init__(self, value_path: str, active_low: bool = False) -> None:
         self.value_path = value_path
         self.active_low = active_low
+        self.level: bool | None = None   # last level set (True: active)
         self._fd: int | None = None
 
     def open(self) -> None:
@@ -36,6 +37,7 @@ class GpioLine:
     def set(self, on: bool) -> None:
         if self._fd is None:
             raise TransportError(f"GPIO line {self.value_path} is not open")
+        self.level = on
         level = on != self.active_low
         try:
             os.pwrite(self._fd, b"1\n" if level else b"0\n", 0)

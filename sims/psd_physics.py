@@ -132,11 +132,11 @@ class SharpRanger:
         self.curve = SharpCurve(model.curve)
         self.start_mono_ns = start_mono_ns
         self.seed = seed
+        # each unit has its own period, anywhere in the datasheet's 38.3 +- 9.6 ms
         unit = random.Random(seed ^ 0x5A4E)
-        spread = model.update_tolerance_s / 2
-        self.period_s = period_s if period_s is not None else min(
-            max(unit.gauss(model.update_period_s, spread / 2),
-                model.update_period_s - spread), model.update_period_s + spread)
+        self.period_s = period_s if period_s is not None else unit.uniform(
+            model.update_period_s - model.update_tolerance_s,
+            model.update_period_s + model.update_tolerance_s)
         self.noise_rel = model.noise_rel if noise_rel is None else noise_rel
         self.max_range_m = max_range_m
         self._cache: dict[int, float] = {}

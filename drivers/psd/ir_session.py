@@ -8,8 +8,9 @@ paces and stamps the samples; otherwise the session reads on its own schedule.
 
 Volts are corrected per unit as ``(v - offset_v) * gain`` before the curve (a per-unit table
 replaces the datasheet curve). A saturated sample is no output of the sensor (a short, a
-wrong full scale): the session publishes an INVALID reading at most once per update period
-while it lasts and counts it.
+wrong full scale): a run of three clipped samples publishes an INVALID reading, at most once
+per update period while it lasts, and is counted (a single clipped sample is a transition
+glitch and is dropped). Published stamps never go backwards.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from drivers.adc.base import AdcBackend, AdcSample
 from drivers.psd.sharp import FoldbackLatch, SharpCurve, SharpModel, UpdateDetector
 from drivers.reading import RangeStatus
 from drivers.session import ChannelStats, Measurement
+
+SATURATED_RUN = 3   # consecutive clipped samples that make a saturated output
 
 
 @dataclass(frozen=True)
@@ -56,8 +59,11 @@ class _Track:
     detector: UpdateDetector
     latch: FoldbackLatch
     stats: ChannelStats = field(default_factory=lambda: ChannelStats(
-        extra={"saturated": 0, "glitches": 0, "updates_seen": 0, "updates_inferred": 0}))
+        extra={"saturated": 0, "glitches": 0, "updates_seen": 0, "updates_inferred": 0,
+               "early_changes": 0}))
     last_invalid_ns: int = 0
+    saturated_run: int = 0        # consecutive saturated samples
+    last_stamp_ns: int = 0        # stamps published never go backwards
 
 
 class IrRangerSession:
@@ -97,7 +103,7 @@ class IrRangerSession:
         track = self._by_name[channel]
         d = track.detector
         track.stats.extra.update(glitches=d.glitches, updates_seen=d.detected,
-                                 updates_inferred=d.inferred)
+                                 updates_inferred=d.inferred, early_changes=d.early)
         return track.stats
 
     def poll(self) -> list[Measurement]:
@@ -118,26 +124,36 @@ class IrRangerSession:
                 out.extend(self._feed(track, sample))
         return out
 
+    def _stamp(self, track: _Track, change_ns: int) -> int:
+        """The published stamp: middle of the measuring cycle, never before the last one."""
+        stamp = max(change_ns - track.detector.period_ns // 2, track.last_stamp_ns + 1)
+        track.last_stamp_ns = stamp
+        return stamp
+
     def _feed(self, track: _Track, sample: AdcSample) -> list[Measurement]:
         sensor = track.sensor
         receive = time.monotonic_ns()
+        volts = (sample.volts - sensor.offset_v) * sensor.gain
         if sample.saturated:
+            # one clipped sample is a transition glitch; a run of them is no sensor output
             track.stats.extra["saturated"] += 1
+            track.saturated_run += 1
+            if track.saturated_run < SATURATED_RUN:
+                return []
             track.detector.reset()
             if sample.stamp_mono_ns - track.last_invalid_ns < track.detector.nominal_ns:
                 return []
             track.last_invalid_ns = sample.stamp_mono_ns
             track.stats.bad_frames += 1
             return [Measurement(sensor.name, IrReading(
-                math.nan, RangeStatus.INVALID, sample.volts, False, sample.stamp_mono_ns,
-                receive))]
-        volts = (sample.volts - sensor.offset_v) * sensor.gain
+                math.nan, RangeStatus.INVALID, volts, False,
+                self._stamp(track, sample.stamp_mono_ns), receive))]
+        track.saturated_run = 0
         out = []
-        half_period = track.detector.period_ns // 2
         for update in track.detector.feed(volts, sample.stamp_mono_ns):
             interpreted = track.latch.interpret(update.volts)
             track.stats.frames += 1
             out.append(Measurement(sensor.name, IrReading(
                 interpreted.range_m, interpreted.status, update.volts, update.inferred,
-                update.change_mono_ns - half_period, receive)))
+                self._stamp(track, update.change_mono_ns), receive)))
         return out

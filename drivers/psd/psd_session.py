@@ -20,6 +20,7 @@ stamp is the middle of the emitter-on conversions.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import math
 import threading
@@ -28,6 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from drivers.adc.base import AdcBackend, AdcSample
+from drivers.errors import DriverError
 from drivers.gpio import GpioLine
 from drivers.psd.position import EDGE_FRACTION, DarkCurrent, Triangulation, quality, spot_position
 from drivers.reading import RangeStatus
@@ -149,6 +151,8 @@ class PsdSession:
     def close(self) -> None:
         for sensor in self.sensors:
             if sensor.emitter is not None:
+                with contextlib.suppress(DriverError):
+                    sensor.emitter.set(False)
                 sensor.emitter.close()
         self.adc.close()
 
@@ -181,10 +185,13 @@ class PsdSession:
                 self.sleep(self.settle_s - off_for_s)
             off1, off2 = self._pair(sensor)
             sensor.emitter.set(True)
-            self.sleep(self.settle_s)
-            on1, on2 = self._pair(sensor)
-            sensor.emitter.set(False)
-            self._off_since_ns[sensor.name] = time.monotonic_ns()
+            try:
+                self.sleep(self.settle_s)
+                on1, on2 = self._pair(sensor)
+            finally:
+                # never leave a pulse-rated emitter on through a bus error and the back-off
+                sensor.emitter.set(False)
+                self._off_since_ns[sensor.name] = time.monotonic_ns()
             samples = (on1, on2, off1, off2)
             signal1 = (on1.volts - off1.volts) / r
             signal2 = (on2.volts - off2.volts) / r

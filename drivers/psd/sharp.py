@@ -91,6 +91,7 @@ FOLD_FLOOR_V = 0.3   # twin model: the fold-back branch falls linearly to this a
 # A powered GP2Y0A never outputs less than about 0.2 V (its far-end floor); below this the
 # line is floating or the sensor unpowered: INVALID, never a range.
 NO_OUTPUT_V = 0.1
+MAX_SLACK_NS = 10_000_000   # timing slack of a seen change: one sample, at most 10 ms
 
 
 class SharpCurve:
@@ -185,7 +186,14 @@ class SensorUpdate:
 
 
 class UpdateDetector:
-    """ADC samples of a sample-and-hold output -> one :class:`SensorUpdate` per update."""
+    """ADC samples of a sample-and-hold output -> one :class:`SensorUpdate` per update.
+
+    Guarantees: updates come out in time order, never closer together than the sensor's
+    shortest period (``period - tolerance``, less one sample of timing slack); a change seen
+    sooner than that after the last update is not a sensor update (noise, or an inferred
+    update that was placed early): the level follows it, it is counted as ``early`` and
+    nothing is published. The unit's period is measured only between two seen changes.
+    """
 
     def __init__(self, period_s: float, tolerance_s: float, threshold_v: float,
                  confirm: int = 2) -> None:
@@ -196,25 +204,34 @@ class UpdateDetector:
         self.confirm = max(1, confirm)
         self.level: float | None = None
         self.last_update_ns: int | None = None
+        self._last_inferred = False
+        self._last_seen_ns: int | None = None     # last change actually seen
         self._first_ns: int | None = None
         self._previous_ns: int | None = None
+        self._sample_ns = 0                       # typical sample spacing
         self._candidate: list[tuple[float, int]] = []
         self._candidate_start_ns = 0
         self._intervals: list[int] = []
         self.glitches = 0
         self.detected = 0
         self.inferred = 0
+        self.early = 0
 
     @property
     def period_ns(self) -> int:
-        """The unit's own period, from the median of recent detected intervals."""
+        """The unit's own period, from the mean of recent intervals between seen changes
+        (the nominal period until three are known). The mean, not the median: each interval
+        is quantised to the sample spacing, and only the mean of those converges."""
         if len(self._intervals) < 3:
             return self.nominal_ns
-        return int(statistics.median(self._intervals))
+        return int(statistics.fmean(self._intervals))
 
     def reset(self) -> None:
+        """Forget the level and phase (after a reconnect or a saturated stretch); the period
+        measured so far is kept: it is the unit's."""
         self.level = None
         self.last_update_ns = None
+        self._last_seen_ns = None
         self._first_ns = None
         self._previous_ns = None
         self._candidate.clear()
@@ -223,6 +240,9 @@ class UpdateDetector:
         out: list[SensorUpdate] = []
         previous = self._previous_ns
         self._previous_ns = mono_ns
+        if previous is not None and mono_ns > previous:
+            gap = mono_ns - previous
+            self._sample_ns = gap if not self._sample_ns else (7 * self._sample_ns + gap) // 8
         if self.level is None:
             # First sample after start: the level is known, the update phase is not.
             self.level = volts
@@ -244,10 +264,31 @@ class UpdateDetector:
             if len(self._candidate) > self.confirm:
                 self.glitches += 1
             value = statistics.median(recent)
-            out.extend(self._infer(self._candidate_start_ns))
-            self._commit(value, self._candidate_start_ns, inferred=False, out=out)
+            change = self._candidate_start_ns
             self._candidate.clear()
+            out.extend(self._infer(change))
+            self._seen(value, change, out)
         return out
+
+    def _seen(self, value: float, change_ns: int, out: list[SensorUpdate]) -> None:
+        slack = min(self._sample_ns, MAX_SLACK_NS)   # a change is placed within one sample
+        last = self.last_update_ns
+        if last is not None and change_ns - last < self.min_ns - slack:
+            # Too soon for a sensor update. After an inferred update, the inference was
+            # early: re-phase on this change. After a seen one, it is noise: follow the level.
+            self.early += 1
+            self.level = value
+            if self._last_inferred:
+                self.last_update_ns = change_ns
+                self._last_seen_ns = change_ns
+            return
+        if self._last_seen_ns is not None:
+            interval = change_ns - self._last_seen_ns
+            if self.min_ns - slack <= interval <= self.max_ns + slack:
+                self._intervals.append(interval)
+                del self._intervals[:-32]
+        self._last_seen_ns = change_ns
+        self._commit(value, change_ns, inferred=False, out=out)
 
     def _infer(self, now_ns: int) -> list[SensorUpdate]:
         """Updates that must have happened (unseen) before ``now_ns``."""
@@ -267,13 +308,9 @@ class UpdateDetector:
 
     def _commit(self, value: float, change_ns: int, inferred: bool,
                 out: list[SensorUpdate]) -> None:
-        if not inferred and self.last_update_ns is not None:
-            interval = change_ns - self.last_update_ns
-            if self.min_ns <= interval <= self.max_ns:
-                self._intervals.append(interval)
-                del self._intervals[:-15]
         self.level = value
         self.last_update_ns = change_ns
+        self._last_inferred = inferred
         if inferred:
             self.inferred += 1
         else:

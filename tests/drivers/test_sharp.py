@@ -92,11 +92,12 @@ def _room_with_moving_robot():
     return World([[1.0, -3, 1.0, 3]], path=path)
 
 
-def test_detector_yields_one_reading_per_sensor_update():
+@pytest.mark.parametrize("period_s", [None, 0.0287, 0.0479], ids=["unit", "fast", "slow"])
+@pytest.mark.parametrize("sample_ns", [4_000_000, 10_000_000], ids=["250SPS", "100SPS"])
+def test_detector_yields_one_reading_per_sensor_update(period_s, sample_ns):
     world = _room_with_moving_robot()
-    ranger = SharpRanger(world, Pose2D(), GP2Y0A02, start_mono_ns=0, seed=7)
+    ranger = SharpRanger(world, Pose2D(), GP2Y0A02, start_mono_ns=0, seed=7, period_s=period_s)
     detector = UpdateDetector(GP2Y0A02.update_period_s, GP2Y0A02.update_tolerance_s, 0.004)
-    sample_ns = 4_000_000   # 250 SPS
     updates = []
     t = 0
     while t < 3_000_000_000:
@@ -109,7 +110,7 @@ def test_detector_yields_one_reading_per_sensor_update():
     assert detector.detected > 0.6 * expected
     intervals = [(b.change_mono_ns - a.change_mono_ns) / 1e9
                  for a, b in zip(updates, updates[1:], strict=False)]
-    assert min(intervals) > period * 0.75, "a held value was published as a new update"
+    assert min(intervals) > 0.0287 - sample_ns / 1e9, "a held value published as new"
     # stamps of detected updates fall within one sample of the true change
     for update in updates:
         if not update.inferred:
@@ -127,3 +128,20 @@ def test_detector_drops_a_lone_glitch():
         out.extend(detector.feed(v, t))
         t += 4_000_000
     assert out == [] and detector.glitches == 1
+
+
+def test_sample_noise_above_the_threshold_never_outruns_the_sensor():
+    ranger = SharpRanger(World([[1.0, -3, 1.0, 3]]), Pose2D(), GP2Y0A02, start_mono_ns=0,
+                         seed=3, period_s=0.0383)
+    detector = UpdateDetector(GP2Y0A02.update_period_s, GP2Y0A02.update_tolerance_s, 0.004)
+    rng = random.Random(9)
+    updates = []
+    for i in range(750):   # 3 s at 250 SPS, with 8 mV RMS of converter noise
+        t = i * 4_000_000
+        updates.extend(detector.feed(ranger.volts(t) + rng.gauss(0, 0.008), t))
+    stamps = [u.change_mono_ns for u in updates]
+    assert stamps == sorted(stamps)
+    gaps = [(b - a) / 1e9 for a, b in zip(stamps, stamps[1:], strict=False)]
+    assert min(gaps) > 0.0287 - 0.005
+    assert len(updates) <= 3.0 / 0.0287 + 1
+    assert detector.early > 0   # the noise was there, and was not published
