@@ -55,9 +55,16 @@ class TwinSet:
                 handle = kind.build_twin(twins, twins[0].params.get("port", ""), ctx)
             except FileExistsError as exc:
                 self.close()
+                key = "port" if "port" in twins[0].params else "twin"
                 raise ConfigError(self.config.path, str(exc), device=twins[0].name,
-                                  key="port") from exc
-            handle.twin.start()
+                                  key=key) from exc
+            try:
+                handle.twin.start()
+            except (OSError, ValueError) as exc:
+                handle.close()
+                self.close()
+                raise ConfigError(self.config.path, f"the twin cannot start: {exc}",
+                                  device=twins[0].name, key="twin") from exc
             self.handles.append(handle)
             for name in handle.devices:
                 self.by_device[name] = handle

@@ -4,7 +4,8 @@
     ├── TransportError          the port or bus failed (unplugged, permission, I/O error)
     │   └── DeviceNotFound      the port does not exist (yet); retried with back-off
     ├── DeviceTimeout           the device did not answer in time (also a TimeoutError)
-    └── ProtocolError           the device sent bytes that break the protocol
+    ├── ProtocolError           the device sent bytes that break the protocol
+    └── UnsupportedSetting      the device has no such channel, or refuses a setting
 
 Decoders never raise on bad input; they count it. These exceptions are for sessions.
 """
@@ -30,3 +31,7 @@ class DeviceTimeout(DriverError, TimeoutError):
 
 class ProtocolError(DriverError):
     """The device answered with something the protocol does not allow."""
+
+
+class UnsupportedSetting(DriverError):
+    """The device does not have the channel, or refuses the setting, the config asks for."""

@@ -29,6 +29,20 @@ from drivers.adc.base import parse_channel
 from sims.analog import STUCK_HIGH_V, AnalogInputs, VoltageSource
 
 IIO_DIR = "sys/bus/iio/devices"
+MARKER = ".percept-twin"   # a sysroot we made, and may remove
+
+
+def _claim(sysroot: str) -> None:
+    """Make ``sysroot`` ours: a leftover of an earlier twin (its marker inside) is removed;
+    any other existing, non-empty directory is refused, never deleted."""
+    if os.path.isdir(sysroot) and os.listdir(sysroot):
+        if not os.path.exists(os.path.join(sysroot, MARKER)):
+            raise FileExistsError(f"{sysroot} exists and is not a twin's sysroot: "
+                                  "choose another [sim] link_dir")
+        shutil.rmtree(sysroot)
+    os.makedirs(sysroot, exist_ok=True)
+    with open(os.path.join(sysroot, MARKER), "w") as f:
+        f.write("made by percept's ADC twin; removed when it stops\n")
 
 
 class AdcTwin:
@@ -37,7 +51,7 @@ class AdcTwin:
     def __init__(self, backend: str, sysroot: str, *, seed: int = 0, iio_device: str = "ads1015",
                  sampling_frequency: float = 128.0, i2c_bus: str = "1", i2c_address: int = 0x48,
                  i2c_clock_hz: int = 400_000, spi_device: str = "0.0", vref_v: float = 3.3,
-                 clock_error: float = 0.0) -> None:
+                 vdd_v: float = 0.0, clock_error: float = 0.0) -> None:
         self.backend = backend
         self.sysroot = sysroot
         self.pins = AnalogInputs(seed)
@@ -48,7 +62,17 @@ class AdcTwin:
         self._chip: Any = None
         self._spi: Any = None
         self._address = i2c_address
-        os.makedirs(sysroot, exist_ok=True)
+        _claim(sysroot)
+        try:
+            self._build(backend, sysroot, seed, iio_device, sampling_frequency, i2c_bus,
+                        i2c_address, i2c_clock_hz, spi_device, vref_v, vdd_v, clock_error)
+        except Exception:
+            self.close()
+            raise
+
+    def _build(self, backend: str, sysroot: str, seed: int, iio_device: str,
+               sampling_frequency: float, i2c_bus: str, i2c_address: int, i2c_clock_hz: int,
+               spi_device: str, vref_v: float, vdd_v: float, clock_error: float) -> None:
         if backend == "iio":
             from sims.iio_tree import FakeIioDevice
 
@@ -71,7 +95,8 @@ class AdcTwin:
         elif backend == "mcp3008":
             from sims.mcp3008_twin import EmulatedMcp3008, FakeSpiDev
 
-            self._chip = EmulatedMcp3008(self.pins, vref_v=vref_v, seed=seed)
+            self._chip = EmulatedMcp3008(self.pins, vref_v=vref_v, vdd_v=vdd_v or None,
+                                         seed=seed)
             self._spi = FakeSpiDev(self._chip)
             self.url = self._spi.publish(f"{sysroot}/dev/spidev"
                                          f"{spi_device.removeprefix('/dev/spidev')}")
@@ -85,7 +110,8 @@ class AdcTwin:
                    sampling_frequency=float(params["data_rate_sps"] or 128),
                    i2c_bus=params["i2c_bus"], i2c_address=params["i2c_address"],
                    i2c_clock_hz=params.get("i2c_clock_hz", 400_000),
-                   spi_device=params["spi_device"], vref_v=params["vref_v"])
+                   spi_device=params["spi_device"], vref_v=params["vref_v"],
+                   vdd_v=params.get("vdd_v", 0.0))
 
     # --- wiring ---------------------------------------------------------------------------
     def connect(self, channel: str, source: VoltageSource) -> None:
@@ -93,7 +119,7 @@ class AdcTwin:
         0 V, the amplifier's reference."""
         positive, negative = parse_channel(channel)
         self.pins.connect(positive, source)
-        if negative is not None:
+        if negative is not None and not self.pins.driven(negative):
             self.pins.connect(negative, lambda mono_ns: 0.0)
 
     def add_gpio(self, path: str, active_low: bool = False) -> Callable[[], bool]:
@@ -126,8 +152,9 @@ class AdcTwin:
             self._bus.close()
         if self._spi is not None:
             self._spi.close()
-        with contextlib.suppress(OSError):
-            shutil.rmtree(self.sysroot)
+        if os.path.exists(os.path.join(self.sysroot, MARKER)):
+            with contextlib.suppress(OSError):
+                shutil.rmtree(self.sysroot)
 
     # --- faults -------------------------------------------------------------------------------
     def fault(self, name: str, request: Mapping[str, Any] | None = None) -> None:

@@ -65,20 +65,55 @@ ADC_KEYS = (
         schema.one_of(100_000, 400_000, 1_000_000)),
     Key("full_scale_v", (float,), 4.096, "ads1115: PGA full scale [V]",
         schema.one_of(*PGA_FULL_SCALES)),
-    Key("data_rate_sps", (int,), 860,
-        "ads1115: conversions per second; iio: sampling_frequency to set (0: leave it)",
-        schema.one_of(0, *ADS1115_RATES)),
+    Key("data_rate_sps", (int,), 0,
+        "ads1115: conversions per second (0: 860); iio: sampling_frequency to set (0: leave "
+        "it as the driver has it)", schema.one_of(0, *ADS1115_RATES)),
     Key("spi_device", (str,), "0.0", "mcp3008: SPI bus.chip-select or /dev/spidevB.C",
         _spi_spec),
     Key("spi_speed_hz", (int,), 1_000_000, "mcp3008: SPI clock [Hz] (at most 3.6 MHz at 5 V)",
         schema.in_range(10_000, 3_600_000)),
     Key("vref_v", (float,), 3.3, "mcp3008: reference voltage [V]", schema.in_range(0.25, 5.5)),
+    Key("vdd_v", (float,), 0.0,
+        "mcp3008: supply voltage [V], which sets the fastest SPI clock (0: vref_v)",
+        schema.in_range(0.0, 5.5)),
 )
 
+# Code widths of IIO drivers without scan elements, so saturation can be seen.
+IIO_BITS = {"mcp3008": 10, "mcp3004": 10, "mcp3208": 12, "mcp3204": 12}
+
 # keys that must agree between devices sharing one converter
-_SHARED = {"iio": ("iio_root", "iio_dev_dir", "data_rate_sps"),
+_SHARED = {"iio": ("iio_root", "iio_dev_dir", "data_rate_sps", "iio_trigger"),
            "ads1115": ("full_scale_v", "data_rate_sps", "i2c_clock_hz"),
-           "mcp3008": ("spi_speed_hz", "vref_v")}
+           "mcp3008": ("spi_speed_hz", "vref_v", "vdd_v")}
+
+
+def data_rate(params: Any) -> int:
+    """The ADS1115's conversions per second (its own top rate when the config says 0)."""
+    return params["data_rate_sps"] or 860
+
+
+def mcp3008_vdd(params: Any) -> float:
+    return params["vdd_v"] or params["vref_v"]
+
+
+def backend_channel_problem(params: Any, channel: str) -> str | None:
+    """Why the converter cannot read ``channel`` (None when it can, or cannot be known)."""
+    from drivers.adc import ads1115, mcp3008
+
+    try:
+        if params["adc"] == "ads1115" or (params["adc"] == "iio"
+                                          and params["iio_device"] == "ads1015"):
+            ads1115.mux_code(channel)
+        elif params["adc"] == "mcp3008" or (params["adc"] == "iio"
+                                            and params["iio_device"] == "mcp3008"):
+            mcp3008.channel_select(channel)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _pins(channel: str) -> tuple[int, int | None]:
+    return parse_channel(channel)
 
 
 def adc_link(device: DeviceConfig) -> str:
@@ -92,16 +127,41 @@ def adc_link(device: DeviceConfig) -> str:
 
 
 def validate_adc(config: Config, devices: Sequence[DeviceConfig],
-                 channel_keys: Callable[[DeviceConfig], list[tuple[str, str]]]) -> None:
-    """Channel names, one kind per converter, shared settings that agree, no pin twice."""
+                 channel_keys: Callable[[DeviceConfig], list[tuple[str, str]]],
+                 shared_keys: tuple[str, ...] = ()) -> None:
+    """Channel names the converter has, one kind per converter, shared settings that agree,
+    no input pin driven twice (a common negative reference may be shared)."""
+    from drivers.adc import mcp3008
+
     by_link: dict[str, list[DeviceConfig]] = {}
     for device in devices:
+        q = device.params
         by_link.setdefault(adc_link(device), []).append(device)
+
+        def refuse(key: str, message: str, device: DeviceConfig = device) -> None:
+            raise ConfigError(config.path, message, device=device.name, key=key)
+
         for key, channel in channel_keys(device):
             try:
                 parse_channel(channel)
             except ValueError as exc:
-                raise ConfigError(config.path, str(exc), device=device.name, key=key) from exc
+                refuse(key, str(exc))
+            problem = backend_channel_problem(q, channel)
+            if problem:
+                refuse(key, problem)
+        if q["adc"] == "iio" and q["iio_device"] in IIO_BITS and q["data_rate_sps"]:
+            refuse("data_rate_sps", f"the {q['iio_device']} driver converts on each read and "
+                   "has no sampling frequency: leave data_rate_sps at 0")
+        if q["adc"] == "mcp3008":
+            vdd = mcp3008_vdd(q)
+            if vdd < 2.7:
+                refuse("vdd_v", f"the MCP3008 runs from 2.7 to 5.5 V, not {vdd} V")
+            if q["vref_v"] > vdd:
+                refuse("vref_v", f"Vref {q['vref_v']} V is above the supply {vdd} V")
+            top = mcp3008.max_clock_hz(vdd)
+            if q["spi_speed_hz"] > top:
+                refuse("spi_speed_hz", f"the MCP3008 at {vdd} V clocks at most {top:.0f} Hz "
+                       "(faster, its codes are wrong with no sign of error)")
     for other in config.devices:
         if other.kind != devices[0].kind and "adc" in other.params:
             link = adc_link(other)
@@ -111,9 +171,10 @@ def validate_adc(config: Config, devices: Sequence[DeviceConfig],
                                   "kind per converter", device=other.name, key="adc")
     for link, group in by_link.items():
         first = group[0]
-        used: dict[str, str] = {}
+        positive: dict[int, str] = {}
+        negative: dict[int, str] = {}
         for device in group:
-            for key in _SHARED[first.params["adc"]]:
+            for key in (*_SHARED[first.params["adc"]], *shared_keys):
                 if device.params[key] != first.params[key]:
                     raise ConfigError(config.path, f"{key} differs from {first.name!r} on the "
                                       f"same converter {link}", device=device.name, key=key)
@@ -121,10 +182,17 @@ def validate_adc(config: Config, devices: Sequence[DeviceConfig],
                 raise ConfigError(config.path, f"devices on converter {link} must all be twins "
                                   "or all be real", device=device.name, key="twin")
             for key, channel in channel_keys(device):
-                if channel in used:
-                    raise ConfigError(config.path, f"channel {channel} of {link} is already "
-                                      f"used by {used[channel]!r}", device=device.name, key=key)
-                used[channel] = device.name
+                pos, neg = _pins(channel)
+                clash = positive.get(pos) or negative.get(pos)
+                if neg is not None and neg in positive:
+                    clash = clash or positive[neg]
+                if clash:
+                    raise ConfigError(config.path, f"channel {channel} of {link} uses an input "
+                                      f"already driven by {clash!r}", device=device.name,
+                                      key=key)
+                positive[pos] = device.name
+                if neg is not None:
+                    negative[neg] = device.name
 
 
 def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
@@ -139,7 +207,7 @@ def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
             dev_dir = os.path.join(sysroot, "dev")
         return IioAdc(q["iio_device"], iio_root=root, dev_dir=dev_dir,
                       sampling_frequency=float(q["data_rate_sps"]) or None,
-                      trigger=q["iio_trigger"])
+                      trigger=q["iio_trigger"], bits=IIO_BITS.get(q["iio_device"]))
     if q["adc"] == "ads1115":
         from drivers.adc.ads1115 import Ads1115Adc
 
@@ -147,13 +215,14 @@ def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
         if sysroot:
             bus = f"sim-i2c://{sysroot}/dev/i2c-{bus.removeprefix('/dev/i2c-')}"
         return Ads1115Adc(bus, q["i2c_address"], full_scale_v=q["full_scale_v"],
-                          data_rate_sps=q["data_rate_sps"] or 860)
+                          data_rate_sps=data_rate(q))
     from drivers.adc.mcp3008 import Mcp3008Adc
 
     spi = q["spi_device"]
     if sysroot:
         spi = f"sim-spi://{sysroot}/dev/spidev{spi.removeprefix('/dev/spidev')}"
-    return Mcp3008Adc(spi, vref_v=q["vref_v"], speed_hz=q["spi_speed_hz"])
+    return Mcp3008Adc(spi, vref_v=q["vref_v"], speed_hz=q["spi_speed_hz"],
+                      vdd_v=mcp3008_vdd(q))
 
 
 # One single-shot read on the wire: config write (4 bytes), a status poll and the result read
@@ -163,7 +232,21 @@ ADS1115_READ_BITS = 134
 
 def ads1115_read_s(params: Any) -> float:
     """Time one single-shot ADS1115 read takes [s]: conversion + 10 % and the bus traffic."""
-    return 1.1 / params["data_rate_sps"] + ADS1115_READ_BITS / params["i2c_clock_hz"]
+    return 1.1 / data_rate(params) + ADS1115_READ_BITS / params["i2c_clock_hz"]
+
+
+def read_s(params: Any, alternating: bool) -> float:
+    """Time one read of the converter takes [s], as well as we know it: the ADS1115 on I2C;
+    the kernel's ads1015 driver (continuous conversions: a read of another channel than the
+    last waits the old and the new period + 10 %); an MCP3008, 24 clocks. 0: unknown."""
+    if params["adc"] == "ads1115":
+        return ads1115_read_s(params)
+    if params["adc"] == "mcp3008":
+        return 24 / params["spi_speed_hz"]
+    rate = params["data_rate_sps"]
+    if params["iio_device"] == "ads1015" and rate and alternating:
+        return 2.2 / rate
+    return 0.0   # the same channel again: the latest continuous conversion, at once
 
 
 def in_sysroot(sysroot: str, path: str) -> str:

@@ -24,9 +24,9 @@ from acquisition.kinds.adc import (
     ADC_KEYS,
     ADS1115_RATES,
     adc_link,
-    ads1115_read_s,
     build_adc,
     in_sysroot,
+    read_s,
     twin_sysroot,
     validate_adc,
 )
@@ -112,8 +112,8 @@ IR_KEYS = (
         "fold-back latch: TOO_NEAR holds until the range exceeds this times min range",
         schema.in_range(1.0, 5.0)),
     Key("sample_rate_sps", (float,), 250.0,
-        "ADC samples per second per sensor (several per 38 ms update)",
-        schema.in_range(50.0, 2000.0)),
+        "ADC samples per second per sensor (at least 100: three or more per shortest update)",
+        schema.in_range(100.0, 2000.0)),
     Key("buffered", (bool,), False,
         "iio: capture through the IIO buffer (kernel-paced and stamped; one sensor per "
         "converter; needs iio_trigger), else one-shot reads"),
@@ -167,7 +167,7 @@ class PsdKind(_AdcKind):
         def channels(device: DeviceConfig) -> list[tuple[str, str]]:
             return [("channels", c) for c in device.params["channels"]]
 
-        validate_adc(config, devices, channels)
+        validate_adc(config, devices, channels, shared_keys=("rate_hz", "settle_s"))
         by_link: dict[str, list[DeviceConfig]] = {}
         for device in devices:
             by_link.setdefault(adc_link(device), []).append(device)
@@ -185,22 +185,18 @@ class PsdKind(_AdcKind):
             self._check_budget(config, group)
 
     def _check_budget(self, config: Config, group: Sequence[DeviceConfig]) -> None:
-        """Refuse a rate the converter cannot keep: conversions per second needed."""
+        """Refuse a rate the converter cannot keep: every PSD on it, every read, each wait."""
         first = group[0].params
-        if first["adc"] != "ads1115":
-            return
-        conversion_s = ads1115_read_s(first)
-        for device in group:
-            q = device.params
-            per_cycle = sum((4 if d.params["emitter_gpio"] else 2) * conversion_s
-                            + (2 * d.params["settle_s"] if d.params["emitter_gpio"] else 0)
-                            for d in group)
-            if per_cycle * q["rate_hz"] > 0.95:
-                raise ConfigError(
-                    config.path, f"{len(group)} PSD(s) on this ADS1115 need "
-                    f"{per_cycle * 1e3:.1f} ms a cycle at {first['data_rate_sps']} SPS and "
-                    f"{first['i2c_clock_hz'] // 1000} kHz: "
-                    f"at most {0.95 / per_cycle:.0f} Hz", device=device.name, key="rate_hz")
+        conversion_s = read_s(first, alternating=True)   # a PSD reads its two channels in turn
+        per_cycle = sum((4 if d.params["emitter_gpio"] else 2) * conversion_s
+                        + (d.params["settle_s"] if d.params["emitter_gpio"] else 0)
+                        for d in group)
+        if per_cycle * first["rate_hz"] > 0.95:
+            device = group[-1]
+            raise ConfigError(
+                config.path, f"{len(group)} PSD(s) on converter {adc_link(device)} need "
+                f"{per_cycle * 1e3:.1f} ms a cycle: at most {0.95 / per_cycle:.0f} Hz",
+                device=device.name, key="rate_hz")
 
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return 1.0 / device.params["rate_hz"]
@@ -226,11 +222,10 @@ class PsdKind(_AdcKind):
                 DarkCurrent(*q["dark_current_a"], q["dark_reference_c"], q["dark_doubling_c"]),
                 q["min_signal_a"], q["good_signal_a"], self.geometry(device), emitter,
                 ctx.temperature_c(device.name)))
-        settle = devices[0].params["settle_s"]
-        if devices[0].params["adc"] == "iio":
-            # the kernel's ads1015 driver converts continuously: wait out one conversion
-            settle += 1.1 / max(devices[0].params["data_rate_sps"] or 128, 1)
-        return PsdSession(adc, sensors, devices[0].params["rate_hz"], settle, stop=ctx.stop)
+        # No extra wait for the kernel's ads1015 driver: a PSD reads its two channels in turn,
+        # and a read of another channel than the last waits for a fresh conversion.
+        return PsdSession(adc, sensors, devices[0].params["rate_hz"],
+                          devices[0].params["settle_s"], stop=ctx.stop)
 
     def to_publications(self, device: DeviceConfig, value: PsdReading,
                         to_wall_ns: Callable[[int], int]) -> list[Publication]:
@@ -299,7 +294,22 @@ class IrRangerKind(_AdcKind):
         return SharpCurve(tuple((float(d), float(v)) for d, v in table))
 
     def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
-        validate_adc(config, devices, lambda d: [("channel", d.params["channel"])])
+        validate_adc(config, devices, lambda d: [("channel", d.params["channel"])],
+                     shared_keys=("sample_rate_sps", "buffered"))
+        by_link: dict[str, list[DeviceConfig]] = {}
+        for device in devices:
+            by_link.setdefault(adc_link(device), []).append(device)
+        for group in by_link.values():
+            q = group[0].params
+            if q["buffered"] and (q["adc"] != "iio" or len(group) > 1):
+                raise ConfigError(config.path, "buffered capture is for one sensor on an iio "
+                                  "converter", device=group[-1].name, key="buffered")
+            need = len(group) * q["sample_rate_sps"] * read_s(q, alternating=len(group) > 1)
+            if need > 0.9 and not q["buffered"]:
+                raise ConfigError(config.path, f"{len(group)} sensor(s) at "
+                                  f"{q['sample_rate_sps']:g} samples/s keep converter "
+                                  f"{adc_link(group[0])} busy {100 * need:.0f} % of the time",
+                                  device=group[-1].name, key="sample_rate_sps")
         for device in devices:
             q = device.params
             if q["adc"] == "iio" and q["buffered"] and not q["iio_trigger"]:

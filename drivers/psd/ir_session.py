@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from drivers.adc.base import AdcBackend, AdcSample
+from drivers.errors import UnsupportedSetting
 from drivers.psd.sharp import FoldbackLatch, SharpCurve, SharpModel, UpdateDetector
 from drivers.reading import RangeStatus
 from drivers.session import ChannelStats, Measurement
@@ -85,15 +86,24 @@ class IrRangerSession:
         self._next_ns = 0
 
     def open(self) -> None:
-        self.adc.open()
+        try:
+            self.adc.open()
+        except ValueError as exc:     # a setting the device does not have
+            raise UnsupportedSetting(str(exc)) from exc
         for track in self.tracks.values():
             track.detector.reset()
-        if self.stream:
-            try:
+            track.saturated_run = 0
+        try:
+            for channel in self.tracks:
+                self.adc.scale(channel)     # the device has the channel
+            if self.stream:
                 self.adc.start_stream(tuple(self.tracks), self.sample_rate_sps)
-            except Exception:
-                self.adc.close()
-                raise
+        except ValueError as exc:
+            self.adc.close()
+            raise UnsupportedSetting(str(exc)) from exc
+        except Exception:
+            self.adc.close()
+            raise
         self._next_ns = time.monotonic_ns()
 
     def close(self) -> None:

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from drivers.adc.base import AdcBackend, AdcSample
-from drivers.errors import DriverError
+from drivers.errors import DriverError, UnsupportedSetting
 from drivers.gpio import GpioLine
 from drivers.psd.position import EDGE_FRACTION, DarkCurrent, Triangulation, quality, spot_position
 from drivers.reading import RangeStatus
@@ -136,9 +136,21 @@ class PsdSession:
         self._off_since_ns: dict[str, int] = {}
 
     def open(self) -> None:
-        self.adc.open()
+        try:
+            self.adc.open()
+        except ValueError as exc:     # a channel or setting the device does not have
+            raise UnsupportedSetting(str(exc)) from exc
         try:
             for sensor in self.sensors:
+                for channel in (sensor.channel1, sensor.channel2):
+                    try:
+                        scale = self.adc.scale(channel)
+                    except ValueError as exc:
+                        raise UnsupportedSetting(str(exc)) from exc
+                    if scale.raw_max >= 2 ** 62:
+                        raise UnsupportedSetting(
+                            f"{self.adc.description}: the code width of {channel} is unknown, "
+                            "so saturation could not be seen: no position from it")
                 if sensor.emitter is not None:
                     sensor.emitter.open()
                     sensor.emitter.set(False)

@@ -109,7 +109,7 @@ def test_psd_and_sharp_stream_ranges_that_match_the_world(tmp_path, running):
     # one reading per sensor update: never faster than the sensor's shortest period
     stamps = [messages.stamp_ns(m.header) for m in ir_ranges.snapshot()]
     gaps = [(b - a) / 1e9 for a, b in zip(stamps, stamps[1:], strict=False)]
-    assert min(gaps) > 0.0383 - 0.0096
+    assert min(gaps) > 0.0383 - 0.0096 - 0.0045   # less one sample (4 ms) of placement
     snap = {d["name"]: d for d in daemon.status()["devices"]}
     assert snap["psd"]["state"] == "STREAMING" and snap["psd"]["frames_bad"] == 0
     assert snap["ir_spi"]["updates_seen"] + snap["ir_spi"]["updates_inferred"] >= 20
@@ -186,10 +186,50 @@ def test_two_kinds_on_one_converter_are_refused(tmp_path):
     assert caught.value.key == "adc" and "one kind per converter" in str(caught.value)
 
 
-def test_one_channel_twice_is_refused(tmp_path):
+@pytest.mark.parametrize(("first", "second"), [
+    (["voltage0", "voltage1"], ["voltage0", "voltage2"]),          # the same channel
+    (["voltage0", "voltage1"], ["voltage0-voltage3", "voltage2"]),  # the same pin
+    (["voltage0-voltage1", "voltage2"], ["voltage1-voltage3", "voltage3"]),  # a driven pin
+])
+def test_an_input_driven_twice_is_refused(tmp_path, first, second):
     with pytest.raises(ConfigError) as caught:
-        config(tmp_path, IR_SPI, {**IR_SPI, "name": "ir2"})
-    assert caught.value.device == "ir2" and "already used" in str(caught.value)
+        config(tmp_path, {**PSD, "channels": first},
+               {**PSD, "name": "psd2", "channels": second,
+                "emitter_gpio": "/sys/class/gpio/gpio18/value"})
+    assert caught.value.device == "psd2" and "already driven" in str(caught.value)
+
+
+def test_a_shared_negative_reference_is_allowed(tmp_path):
+    config(tmp_path, {**PSD, "channels": ["voltage0-voltage3", "voltage1-voltage3"],
+                      "rate_hz": 50.0})
+
+
+@pytest.mark.parametrize(("device", "key", "text"), [
+    ({**IR_SPI, "channel": "voltage8"}, "channel", "MCP3008"),
+    ({**PSD, "channels": ["voltage1-voltage2", "voltage3"]}, "channels", "ADS1115"),
+    ({**IR_SPI, "vref_v": 2.5}, "vdd_v", "2.7 to 5.5"),
+    ({**IR_SPI, "spi_speed_hz": 3_000_000}, "spi_speed_hz", "clocks at most"),
+    ({**IR_SPI, "vdd_v": 3.3, "vref_v": 5.0}, "vref_v", "above the supply"),
+    ({**PSD_IIO, "data_rate_sps": 860}, "data_rate_sps", "no sampling frequency"),
+    ({**IR_IIO, "sample_rate_sps": 200.0}, "sample_rate_sps", "samples at"),
+    ({**IR_SPI, "buffered": True}, "buffered", "one sensor on an iio"),
+    ({**IR_SPI, "adc": "ads1115", "data_rate_sps": 128}, "sample_rate_sps", "busy"),
+    ({**PSD, "adc": "iio", "iio_device": "ads1015", "data_rate_sps": 860},
+     "rate_hz", "at most"),
+    ({**IR_SPI, "sample_rate_sps": 50.0}, "sample_rate_sps", "between"),
+])
+def test_configs_the_converter_cannot_serve_are_refused(tmp_path, device, key, text):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, device)
+    assert caught.value.key == key and text in str(caught.value)
+
+
+def test_per_device_settings_on_one_converter_must_agree(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**PSD, "rate_hz": 10.0},
+               {**PSD, "name": "psd2", "channels": ["voltage2", "voltage3"], "rate_hz": 50.0,
+                "emitter_gpio": "/sys/class/gpio/gpio18/value"})
+    assert caught.value.key == "rate_hz" and "differs" in str(caught.value)
 
 
 def test_bad_calibration_table_is_refused(tmp_path):
