@@ -273,3 +273,66 @@ def test_buffered_iio_needs_a_trigger(tmp_path):
     with pytest.raises(ConfigError) as caught:
         config(tmp_path, {**IR_IIO, "iio_trigger": ""})
     assert caught.value.key == "iio_trigger"
+
+
+def test_pulsed_scheme_cancels_ambient_light_through_the_converter(tmp_path, running):
+    # sunlight on both heads: 3 uA of background against ~5 uA of signal at 0.9 m
+    pulsed = {**PSD, "twin_ambient_a": 3e-6}
+    steady = {**PSD, "name": "steady", "i2c_address": 0x49, "emitter_gpio": "",
+              "twin_ambient_a": 3e-6}
+    cfg = config(tmp_path, pulsed, steady)
+    daemon, client = running(cfg)
+    prefix = cfg.bus.prefix
+    ranges = {name: Collector(client, f"{prefix}/psd/{name}/range", messages.RANGE)
+              for name in ("psd", "steady")}
+    wait_for(lambda: all(len(c.snapshot()) >= 20 for c in ranges.values()), 15, "ranges")
+
+    def median_error(name):
+        errors = sorted(m.range / true_range(daemon, name, messages.stamp_ns(m.header)) - 1
+                        for m in ranges[name].snapshot()[-20:])
+        return errors[len(errors) // 2]
+
+    assert abs(median_error("psd")) < 0.02
+    # uncancelled, the background pulls the centroid to the centre: the range reads short
+    assert median_error("steady") < -0.08
+    spot = daemon.devices["steady"].last_value
+    assert not spot.pulsed and spot.background_a == 0.0   # it cannot even see the light
+
+
+def test_emitter_is_off_after_a_bus_error_and_after_close(tmp_path):
+    from acquisition.registry import SessionContext, get_kind
+    from acquisition.twins import TwinSet
+    from drivers.errors import DeviceTimeout
+
+    cfg = config(tmp_path, PSD)
+    twins = TwinSet(cfg)
+    twins.start()
+    stop = threading.Event()
+    session = get_kind("psd").build_session(
+        cfg.devices, twins.port_for(cfg.devices[0]),
+        SessionContext(temperature_c=lambda name: (lambda: 25.0), stop=stop))
+    twin = twins.by_device["psd"].twin
+    gpio = tmp_path / "links" / "psd" / "sys/class/gpio/gpio17/value"
+    try:
+        session.open()
+        assert session.poll()[0].value.status == PsdStatus.OK
+        levels = []
+
+        def sleep_and_hang(seconds):
+            level = gpio.read_text().strip()
+            levels.append(level)
+            if level == "1":            # the settle with the emitter on:
+                twin.fault("hang")      # the next conversion never ends
+
+        session.sleep = sleep_and_hang
+        with pytest.raises(DeviceTimeout):
+            session.measure(session.sensors[0])
+        assert levels[-1] == "1"
+        assert gpio.read_text().strip() == "0", "emitter left on through the error"
+        twin.fault("hang", {"on": False})
+        session.sensors[0].emitter.set(True)
+        session.close()
+        assert gpio.read_text().strip() == "0", "emitter left on after close"
+    finally:
+        session.close()
+        twins.close()
