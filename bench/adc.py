@@ -106,30 +106,34 @@ def decoder() -> float:
 
 
 # --- daemon CPU --------------------------------------------------------------------------
-PSD_COMMON = ('kind = "psd"\nadc = "iio"\ndata_rate_sps = 860\n'
-              'emitter_gpio = "/sys/class/gpio/gpio17/value"\nbaseline_m = 0.08\n'
-              'rate_hz = 100.0\ntwin_signal_at_1m_a = 2e-6\n')
+# Two PSD heads on one MCP3008 read through the kernel's mcp320x driver (IIO; the ADS1115's
+# kernel driver waits two conversion periods per channel switch, too slow for two pulsed
+# heads at 100 Hz), each with its own emitter line.
+PSD_A = ('[[device]]\nname = "psd_a"\nkind = "psd"\nadc = "iio"\niio_device = "mcp3008"\n'
+         'baseline_m = 0.08\nrate_hz = 100.0\nchannels = ["voltage0", "voltage1"]\n')
+PSD_B = ('[[device]]\nname = "psd_b"\nkind = "psd"\nadc = "iio"\niio_device = "mcp3008"\n'
+         'baseline_m = 0.08\nrate_hz = 100.0\nchannels = ["voltage2", "voltage3"]\n')
 
 
-def _sim_config(path: str) -> None:
-    with open(path, "w") as f:
-        f.write(f'[sim]\nlink_dir = "{os.path.dirname(path)}/links"\n'
-                f'[[device]]\nname = "psd_a"\n{PSD_COMMON}iio_device = "iio:device0"\n'
-                'twin = true\n'
-                'mount = [0.05, -0.12, -90.0]\n'
-                f'[[device]]\nname = "psd_b"\n{PSD_COMMON}iio_device = "iio:device1"\n'
-                'twin = true\n'
-                'mount = [0.05, 0.12, 90.0]\n')
+def wakeup_cost_us(period_s: float = 0.0015, window_s: float = 2.0) -> float:
+    """CPU one timer wake-up costs this machine [us]: the floor under every paced driver."""
+    n, cpu0, start = 0, time.process_time(), time.monotonic()
+    while time.monotonic() - start < window_s:
+        time.sleep(period_s)
+        n += 1
+    return (time.process_time() - cpu0) / n * 1e6
 
 
-def _daemon_config(path: str, roots: dict[str, str]) -> None:
+def _emitter(root: str, gpio: int) -> str:
+    return f'emitter_gpio = "{root}/sys/class/gpio/gpio{gpio}/value"\n'
+
+
+def _daemon_config(path: str, root: str | None, pulsed: bool = True) -> None:
     lines = [f'[bus]\nprefix = "adcbench"\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n']
-    for number, (name, root) in enumerate(roots.items()):
-        lines.append(f'[[device]]\nname = "{name}"\n{PSD_COMMON}'
-                     f'iio_device = "iio:device{number}"\n'
-                     f'iio_root = "{root}/sys/bus/iio/devices"\niio_dev_dir = "{root}/dev"\n'
-                     f'emitter_gpio = "{root}/sys/class/gpio/gpio17/value"\n'.replace(
-                         'emitter_gpio = "/sys/class/gpio/gpio17/value"\n', "", 1))
+    if root is not None:
+        where = f'iio_root = "{root}/sys/bus/iio/devices"\niio_dev_dir = "{root}/dev"\n'
+        lines.append(PSD_A + where + (_emitter(root, 17) if pulsed else ""))
+        lines.append(PSD_B + where + (_emitter(root, 18) if pulsed else ""))
     with open(path, "w") as f:
         f.write("".join(lines))
 
@@ -150,24 +154,32 @@ def _measure(config: str, window_s: float = 15.0) -> tuple[float, dict]:
 
 
 def daemon_cpu(tmp: str) -> dict:
-    sim_config = f"{tmp}/sim.toml"
-    _sim_config(sim_config)
-    sim = percept("sim", "--config", sim_config, stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+    """`percept sim` serves the converter (files, FIFOs: another process); `percept run`
+    reads it as /sys, pulsed and continuous, against the same daemon with no devices."""
+    path = f"{tmp}/sim.toml"
+    with open(path, "w") as f:
+        f.write(f'[sim]\nlink_dir = "{tmp}/links"\n'
+                + PSD_A + 'emitter_gpio = "/sys/class/gpio/gpio17/value"\ntwin = true\n'
+                'mount = [0.05, -0.12, -90.0]\n'
+                + PSD_B + 'emitter_gpio = "/sys/class/gpio/gpio18/value"\ntwin = true\n'
+                'mount = [0.05, 0.12, 90.0]\n')
+    sim = percept("sim", "--config", path, stdout=subprocess.PIPE, stdin=subprocess.PIPE,
                   text=True)
     try:
         assert sim.stdout is not None
-        roots = {}
-        for _ in range(2):
-            entry = json.loads(sim.stdout.readline())
-            roots[entry["name"]] = entry["port"]
-        busy, idle = f"{tmp}/busy.toml", f"{tmp}/idle.toml"
-        _daemon_config(busy, roots)
-        _daemon_config(idle, {})
+        root = json.loads(sim.stdout.readline())["port"]
+        json.loads(sim.stdout.readline())
+        busy, steady, idle = f"{tmp}/busy.toml", f"{tmp}/steady.toml", f"{tmp}/idle.toml"
+        _daemon_config(busy, root)
+        _daemon_config(steady, root, pulsed=False)
+        _daemon_config(idle, None)
         idle_cpu, _ = _measure(idle)
         busy_cpu, snapshot = _measure(busy)
+        steady_cpu, _ = _measure(steady)
     finally:
         stop(sim)
-    return {"idle": idle_cpu, "busy": busy_cpu, "devices": snapshot["devices"]}
+    return {"idle": idle_cpu, "busy": busy_cpu, "steady": steady_cpu,
+            "devices": snapshot["devices"]}
 
 
 def main() -> None:
@@ -192,16 +204,19 @@ def main() -> None:
     r = daemon_cpu(tmp)
     devices = r["devices"]
     rate = sum(d["rate_hz"] for d in devices)
-    print("\ndaemon CPU, % of one core (twins in another process)")
-    print(f"{'daemon with no devices (baseline)':<44} {100 * r['idle']:>6.2f} %")
-    print(f"{f'two pulsed PSDs over IIO ({rate:.0f} measurements/s)':<44} "
+    print("\ndaemon CPU, % of one core (the converter twin in another process)")
+    print(f"{'daemon with no devices (baseline)':<48} {100 * r['idle']:>6.2f} %")
+    print(f"{f'two pulsed PSDs on one MCP3008 via IIO ({rate:.0f}/s)':<48} "
           f"{100 * r['busy']:>6.2f} %   (target < 3 %)")
+    print(f"{'the same, emitters always on (continuous)':<48} {100 * r['steady']:>6.2f} %")
+    print(f"{'one timer wake-up on this machine':<48} {wakeup_cost_us():>6.1f} us CPU "
+          "(pulsed: 2 a measurement, continuous: 1)")
     bad = [d["name"] for d in devices if d["state"] != "STREAMING"]
     if bad or not devices:
         print(f"WARNING: not streaming: {bad or 'no devices'}")
     for d in devices:
         print(f"  {d['name']}: {d['rate_hz']} Hz, frames good {d['frames_good']}, "
-              f"bad {d['frames_bad']}, status {d.get('psd_status')}")
+              f"bad {d['frames_bad']}, overruns {d.get('overruns')}")
 
 
 if __name__ == "__main__":

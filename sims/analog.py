@@ -39,8 +39,7 @@ class AnalogInputs:
             self._sources[pin] = source
 
     def driven(self, pin: int) -> bool:
-        """Whether a source drives ``pin`` (no fault, connected): its voltage changes with the
-        physics, so a converter twin must refresh it at full rate."""
+        """Whether a source drives ``pin`` (connected, no fault)."""
         with self._lock:
             return pin in self._sources and pin not in self._unplugged and pin not in self._stuck
 

@@ -30,18 +30,35 @@ Templates, as the kernel drivers register them:
   shared by type) = Vref mV / 2**10; no buffer and no sampling frequency (a read converts).
   Codes 0..1023; a negative difference reads 0.
 
-Behaviour. A kernel ``_raw`` read converts (ti-ads1015 keeps the chip in continuous mode
-while in use and returns the latest conversion); here each ``_raw`` file holds the latest
-conversion, rewritten atomically (temp file in the same directory + ``os.replace``) at the
-channel's sampling frequency (mcp3008: ``file_rate_hz``), at most ``file_rate_hz``, and only
-when the code changed; inputs no source drives (floating, stuck) are refreshed at 10 Hz. On
-ext4 one rewrite costs 0.1-0.2 ms (``auto_da_alloc`` flushes on
-rename-over), on tmpfs ~10 us: put a long-running tree on tmpfs. Written ``_scale``,
-``_sampling_frequency`` and ``current_timestamp_clock`` values are picked up within 50 ms.
+One-shot reads. A kernel computes ``_raw`` when it is read; so does the twin: every
+``in_<ch>_raw`` is a named FIFO served by its own thread, which blocks in
+``open(O_WRONLY)`` until a reader opens the FIFO, then converts as the kernel driver would,
+writes ``"<code>\\n"`` in one write and closes (the reader gets the text, then EOF: an
+open / read / close sees what it sees in sysfs). Before converting, the thread renames a
+fresh FIFO over the path, so the next reader opens a new pipe and waits for its own
+conversion instead of sharing the pipe of a reader that has not closed yet. Nothing runs
+between reads: an idle tree costs no CPU for its ``_raw`` files, floating pins included.
 
-Buffered capture (ads1015): the twin looks at ``buffer0/enable`` every 5 ms, and before
-every scan while capturing (also at its modification time, so a disable and re-enable
-between two looks restarts the capture). On
+* ads1015 (``ads1015_read_raw`` / ``ads1015_get_adc_result``): one chip, one MUX, one mutex
+  (a lock here: readers of different channels wait for each other). The chip converts
+  continuously while in use. A read whose channel configuration (MUX, PGA, DR) differs from
+  the one in the config register, the first read after probe, and the first read after the
+  runtime-PM autosuspend (2 s without a read or a capture: single-shot mode, so the result
+  is invalid on resume) reprogram the chip and sleep ``conv_time`` =
+  ``ceil(1e6 / dr_old) + ceil(1e6 / dr_new)`` us plus ``conv_time // 10`` (10 % clock
+  tolerance) -- see :func:`ads1015_conv_time_us` -- and then return a conversion taken at
+  the end of that wait. Any other read returns the latest conversion at once, which the twin
+  takes at the instant of the read: it ignores that this conversion is up to 1/DR old (and
+  that a delta-sigma conversion averages over its period). A buffered capture leaves the MUX
+  on its channel.
+* mcp3008: a read is one SPI transfer: the input at the instant of the read, no wait.
+
+Written ``_scale``, ``_sampling_frequency`` and ``current_timestamp_clock`` values are picked
+up within 50 ms; ``file_rate_hz`` is accepted for compatibility and ignored.
+
+Buffered capture (ads1015): the twin looks at ``buffer0/enable`` every 5 ms, before every
+``_raw`` conversion, and before every scan while capturing (also at its modification time, so
+a disable and re-enable between two looks restarts the capture). On
 enable it checks what the kernel checks -- exactly one voltage element enabled
 (``iio_validate_scan_mask_onehot``; none: "At least one scan element must be enabled
 first") and a trigger set ("Buffer not started: no trigger") -- and refuses by writing
@@ -62,12 +79,25 @@ gets ENOENT, a FIFO reader EOF once drained); :meth:`FakeIioDevice.restore` brin
 back, possibly under another N, with power-on settings. Pin faults (stuck, unplugged) belong
 to :class:`~sims.analog.AnalogInputs`.
 
-Unavoidable deviations (plain files cannot fail a read or a write): a ``_raw`` read during a
-capture succeeds (the kernel: EBUSY); a refused ``enable``, ``_en``, scale or rate write
-succeeds and is undone up to 5 ms (enable) or 50 ms later instead of failing with EINVAL, so
-the driver sees the buffer switched off rather than an error from its write; a FIFO reader
-gets EOF rather than ENODEV after a removal; any trigger name is accepted; the exclusive open
-of ``/dev/iio:deviceN`` (EBUSY for a second reader) and ``events/`` are not modelled.
+Unavoidable deviations (a FIFO cannot fail a read, plain files cannot fail a write):
+
+* a ``_raw`` read during a capture reads nothing (0 bytes, then EOF) where the kernel fails
+  it with EBUSY: ``drivers.adc.iio`` then raises ProtocolError ("'' is not an integer")
+  instead of TransportError ("device busy"); the twin counts these reads
+  (:attr:`FakeIioDevice.busy_reads`) and notes them in :attr:`FakeIioDevice.errors`. So does
+  a read cut short by :meth:`~FakeIioDevice.remove` (the kernel: the read completes, or
+  fails with an I2C error if the chip went with it);
+* ``_raw`` is a FIFO, not a regular file (``os.path.isfile`` is False, ``st_size`` 0, no
+  seeking); a non-blocking open reads EOF at once; two readers opening the same ``_raw`` in
+  the same few microseconds may share one answer (one of them reads nothing), where the
+  kernel serves both in turn; a write to ``_raw`` is not refused;
+* a refused ``enable``, ``_en``, scale or rate write succeeds and is undone up to 5 ms
+  (enable) or 50 ms later instead of failing with EINVAL, so the driver sees the buffer
+  switched off rather than an error from its write; a FIFO reader gets EOF rather than ENODEV
+  after a removal; any trigger name is accepted; the exclusive open of ``/dev/iio:deviceN``
+  (EBUSY for a second reader), the trigger handler's own conversion wait and ``events/``
+  (and the EBUSY of a ``_raw`` read of another channel while an event is enabled) are not
+  modelled.
 """
 
 from __future__ import annotations
@@ -110,8 +140,20 @@ CLOCKS = {
     "tai": getattr(time, "CLOCK_TAI", time.CLOCK_REALTIME),
 }
 
+ADS1015_SLEEP_DELAY_NS = 2_000_000_000  # ADS1015_SLEEP_DELAY_MS: runtime-PM autosuspend delay
+ADS1015_RESET_MUX = 0                   # config register at reset (0x8583): MUX AIN0-AIN1,
+ADS1015_RESET_PGA = 2                   # PGA +-2.048 V,
+ADS1015_RESET_RATE = 128                # DR 128 SPS
+SERVER_JOIN_S = 2.0                     # how long remove() / close() wait for the servers
+FIFO_MODE = 0o644                       # sysfs shows 0444; the owner must open it to write
 
-UNDRIVEN_FILE_RATE_HZ = 10.0
+
+def ads1015_conv_time_us(old_sps: int, new_sps: int) -> int:
+    """How long ti-ads1015 sleeps after reprogramming the chip [us]: one conversion at the old
+    data rate, one at the new, plus 10 % for the internal clock (``ads1015_get_adc_result``:
+    DIV_ROUND_UP, then ``conv_time += conv_time / 10``)."""
+    conv_time = -(-1_000_000 // old_sps) + -(-1_000_000 // new_sps)
+    return conv_time + conv_time // 10
 
 
 @dataclass(frozen=True)
@@ -187,6 +229,10 @@ class FakeIioDevice:
     ``sampling_frequency`` [SPS] and ``gain_index`` (0..7, +-6.144 .. +-0.256 V) are the
     ads1015 power-on settings of every channel; ``vref_mv`` is the mcp3008's reference;
     ``noise_lsb`` adds Gaussian conversion noise (RMS, in codes; ``seed`` seeds it).
+    ``file_rate_hz`` is ignored (``_raw`` is converted when read); kept for compatibility.
+
+    Each ``_raw`` FIFO has a server thread while the device is present; :meth:`remove` and
+    :meth:`close` stop and join them (a reader blocked on a ``_raw`` then reads nothing).
     """
 
     def __init__(self, root: str, dev_dir: str, pins: AnalogInputs, template: str = "ads1015",
@@ -200,8 +246,6 @@ class FakeIioDevice:
                              f"got {sampling_frequency}")
         if not 0 <= gain_index < len(ADS1115_FULL_SCALE_MV):
             raise ValueError(f"gain_index must be 0..7, got {gain_index}")
-        if file_rate_hz <= 0:
-            raise ValueError(f"file_rate_hz must be positive, got {file_rate_hz}")
         self.root = root
         self.dev_dir = dev_dir
         self.pins = pins
@@ -215,13 +259,19 @@ class FakeIioDevice:
         self.errors: list[str] = []       # what the kernel would have refused, and why
         self.pushed_scans = 0
         self.dropped_scans = 0
+        self.conversions = 0              # _raw reads answered with a code
+        self.busy_reads = 0               # _raw reads during a capture (EBUSY on a kernel)
         self._rng = random.Random(seed)
         self._channels = ADS1015_CHANNELS if template == "ads1015" else MCP3008_CHANNELS
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()           # the twin's state
+        self._chip = threading.Lock()           # ads1015_data.lock: one MUX for all channels
+        self._life = threading.Lock()           # start / remove / restore / close, one at a time
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._present = False
         self._fifo_fd: int | None = None
+        self._servers: list[threading.Thread] = []
+        self._serve_stop = threading.Event()    # replaced for each build of the tree
         self._power_on()
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -254,21 +304,21 @@ class FakeIioDevice:
             return self._queued_bytes() // self._capture.packer.size
 
     def start(self) -> None:
-        with self._lock:
-            self._build()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"iio-{self.template}",
-                                        daemon=True)
-        self._thread.start()
+        with self._life:
+            with self._lock:
+                self._build()
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name=f"iio-{self.template}",
+                                            daemon=True)
+            self._thread.start()
 
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
             self._thread = None
-        with self._lock:
-            if self._present:
-                self._teardown()
+        with self._life:
+            self._teardown()
 
     def __enter__(self) -> FakeIioDevice:
         self.start()
@@ -279,13 +329,12 @@ class FakeIioDevice:
 
     def remove(self) -> None:
         """The device goes away: its directory and FIFO disappear."""
-        with self._lock:
-            if self._present:
-                self._teardown()
+        with self._life:
+            self._teardown()
 
     def restore(self, device_number: int | None = None) -> None:
         """The device comes back (as ``iio:device<device_number>`` if given), freshly probed."""
-        with self._lock:
+        with self._life, self._lock:
             if self._present:
                 raise ValueError(f"{self.path} is present: remove() it first")
             if device_number is not None:
@@ -299,9 +348,12 @@ class FakeIioDevice:
         """Probe-time state of the kernel driver."""
         self._pga = {ch.name: self.gain_index for ch in self._channels}
         self._rate = {ch.name: self.sampling_frequency for ch in self._channels}
-        self._codes: dict[str, int | None] = {ch.name: None for ch in self._channels}
         now = time.monotonic_ns()
-        self._next_file = {ch.name: now for ch in self._channels}
+        # the ads1015 config register (MUX, PGA, data rate) as the chip holds it; probe sets
+        # continuous mode and marks the conversion register invalid
+        self._mux = (ADS1015_RESET_MUX, ADS1015_RESET_PGA, ADS1015_RESET_RATE)
+        self._conv_invalid = True
+        self._suspend_ns: int | None = now + ADS1015_SLEEP_DELAY_NS   # None: in use
         self._next_poll = now
         self._next_config = now
         self._capture: _Capture | None = None
@@ -346,18 +398,15 @@ class FakeIioDevice:
             raise FileExistsError(f"{self.path} or {self.char_device} exists: another device "
                                   f"has number {self.device_number}")
         staging = tempfile.mkdtemp(prefix=".staging-", dir=self.root)
-        now = time.monotonic_ns()
         files = self._files()
-        for ch in self._channels:
-            code = self._convert(ch, now)
-            self._codes[ch.name] = code
-            files[f"in_{ch.name}_raw"] = f"{code}\n"
         try:
             for relative, content in files.items():
                 target = os.path.join(staging, relative)
                 os.makedirs(os.path.dirname(target), exist_ok=True)
                 with open(target, "w", encoding="ascii") as handle:
                     handle.write(content)
+            for ch in self._channels:
+                os.mkfifo(os.path.join(staging, f"in_{ch.name}_raw"), FIFO_MODE)
             if self.buffered:
                 os.symlink("buffer0", os.path.join(staging, "buffer"))
                 os.symlink("buffer0", os.path.join(staging, "scan_elements"))
@@ -376,20 +425,53 @@ class FakeIioDevice:
         self._shown = {name: text for name, text in files.items()
                        if name.endswith(("_scale", "_sampling_frequency", "_clock"))}
         self._present = True
+        self._serve_stop = stop = threading.Event()
+        self._servers = []
+        for ch in self._channels:
+            raw = self._attr(f"in_{ch.name}_raw")
+            server = threading.Thread(target=self._serve, args=(ch, raw, stop),
+                                      name=f"iio-{self.template}-{ch.name}", daemon=True)
+            server.start()
+            self._servers.append(server)
 
     def _teardown(self) -> None:
-        """Close our end of the FIFO (a reader then sees EOF), delete it and the tree."""
-        self._present = False
-        self._capture = None
-        if self._fifo_fd is not None:
-            os.close(self._fifo_fd)
-            self._fifo_fd = None
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(self.char_device)
-        doomed = tempfile.mkdtemp(prefix=".removed-", dir=self.root)
-        with contextlib.suppress(FileNotFoundError):
-            os.rename(self.path, os.path.join(doomed, "device"))
-        shutil.rmtree(doomed, ignore_errors=True)
+        """Close our end of the FIFO (a reader then sees EOF), delete it and the tree; stop
+        the ``_raw`` servers. Holds ``_life``, not ``_lock`` (the servers need ``_lock``)."""
+        with self._lock:
+            if not self._present:
+                return
+            self._present = False
+            self._capture = None
+            if self._fifo_fd is not None:
+                os.close(self._fifo_fd)
+                self._fifo_fd = None
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.char_device)
+            servers, self._servers = self._servers, []
+            self._serve_stop.set()
+            doomed = tempfile.mkdtemp(prefix=".removed-", dir=self.root)
+            moved = os.path.join(doomed, "device")
+            with contextlib.suppress(FileNotFoundError):
+                os.rename(self.path, moved)          # from here on an open gets ENOENT
+        # Open every _raw FIFO as a reader and a writer: a server blocked in its open wakes
+        # (and, seeing the stop, exits without writing), and a reader that got hold of a FIFO
+        # before the rename cannot block in open; it reads EOF once we close these.
+        holds = []
+        for ch in self._channels:
+            with contextlib.suppress(OSError):
+                holds.append(os.open(os.path.join(moved, f"in_{ch.name}_raw"),
+                                     os.O_RDWR | os.O_NONBLOCK | os.O_CLOEXEC))
+        try:
+            deadline = time.monotonic() + SERVER_JOIN_S
+            for server in servers:
+                server.join(max(0.0, deadline - time.monotonic()))
+            stuck = [server.name for server in servers if server.is_alive()]
+            if stuck:
+                self._note(f"_raw servers did not stop: {', '.join(stuck)}")
+            shutil.rmtree(doomed, ignore_errors=True)
+        finally:
+            for fd in holds:
+                os.close(fd)
 
     def _attr(self, relative: str) -> str:
         return os.path.join(self.path, relative)
@@ -417,10 +499,6 @@ class FakeIioDevice:
 
     # -- the converter ---------------------------------------------------------------------
 
-    def _driven(self, channel: _Channel) -> bool:
-        return self.pins.driven(channel.positive) and (
-            channel.negative is None or self.pins.driven(channel.negative))
-
     def _convert(self, channel: _Channel, mono_ns: int) -> int:
         """The code a conversion of ``channel`` ending at ``mono_ns`` gives."""
         volts = self.pins.differential(channel.positive, channel.negative, mono_ns)
@@ -435,6 +513,106 @@ class FakeIioDevice:
             codes += self._rng.gauss(0.0, self.noise_lsb)
         return int(max(low, min(high, round(max(-1e9, min(1e9, codes))))))
 
+    # -- one-shot reads: a server thread per _raw FIFO ------------------------------------
+
+    def _serve(self, channel: _Channel, path: str, stop: threading.Event) -> None:
+        """Answer the readers of ``path`` one by one, until ``stop``."""
+        while not stop.is_set():
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)    # blocks until a reader
+            except FileNotFoundError:
+                return                                          # the tree went away
+            except OSError as exc:
+                if stop.is_set():
+                    return
+                self._note(f"{path}: {exc}")
+                stop.wait(POLL_NS / 1e9)
+                continue
+            try:
+                if stop.is_set():
+                    return                                      # woken by _teardown
+                self._renew(path, stop)
+                answer = self._answer(channel, stop)
+                if answer:
+                    os.write(fd, answer)
+            except BrokenPipeError:
+                pass                    # the reader closed without reading (SIGPIPE ignored)
+            except Exception as exc:    # a failing source must not kill the server
+                if not stop.is_set():
+                    self._note(f"{path}: conversion failed: {exc!r}")
+            finally:
+                os.close(fd)
+
+    def _renew(self, path: str, stop: threading.Event) -> None:
+        """Rename a fresh FIFO over ``path``: the reader being answered keeps the old pipe (its
+        EOF comes when we close), the next reader opens the new one and waits for its own
+        conversion. Without this a reader that has not closed yet lets our next open return
+        at once, and gets the next answer too."""
+        fresh = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.next")
+        try:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(fresh)                                # left by a failed renewal
+            os.mkfifo(fresh, FIFO_MODE)
+            os.rename(fresh, path)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                os.unlink(fresh)
+            if not stop.is_set():
+                self._note(f"{path}: cannot renew the FIFO ({exc}): concurrent readers may "
+                           "share answers")
+
+    def _answer(self, channel: _Channel, stop: threading.Event) -> bytes | None:
+        """What a read of ``in_<channel>_raw`` returns now: the code and a newline; b"" for
+        a read the kernel fails (EBUSY: a capture runs); None when stopped meanwhile."""
+        if self.template == "mcp3008":
+            with self._lock:
+                if stop.is_set():
+                    return None
+                self.conversions += 1
+                return f"{self._convert(channel, time.monotonic_ns())}\n".encode("ascii")
+        with self._chip:                                        # ads1015_read_raw: data->lock
+            with self._lock:
+                if stop.is_set():
+                    return None
+                now = time.monotonic_ns()
+                self._poll_enable(now)          # an enable written just before counts
+                if self._capture is not None:   # iio_device_claim_direct_mode: -EBUSY
+                    self.busy_reads += 1
+                    self._note(f"in_{channel.name}_raw read during a buffered capture: "
+                               "empty read (EBUSY on a kernel)")
+                    return b""
+                if self._suspend_ns is not None and now >= self._suspend_ns:
+                    self._conv_invalid = True   # runtime resume: continuous mode again
+                self._suspend_ns = None         # pm_runtime_get_sync
+                config = (channel.scan_index, self._pga[channel.name], self._rate[channel.name])
+                old_rate = self._mux[2]
+                if config != self._mux:
+                    self._mux = config
+                    self._conv_invalid = True
+                wait_ns = 0
+                if self._conv_invalid:
+                    wait_ns = ads1015_conv_time_us(old_rate, config[2]) * 1000
+            try:
+                deadline = now + wait_ns                        # usleep_range(conv_time, ...)
+                while (left := deadline - time.monotonic_ns()) > 0:
+                    if stop.wait(left / 1e9):
+                        return None
+                with self._lock:
+                    if stop.is_set():
+                        return None
+                    self._conv_invalid = False
+                    self.conversions += 1
+                    return f"{self._convert(channel, time.monotonic_ns())}\n".encode("ascii")
+            finally:
+                with self._lock:                                # pm_runtime_put_autosuspend
+                    if self._capture is None:
+                        self._suspend_ns = time.monotonic_ns() + ADS1015_SLEEP_DELAY_NS
+
+    def _note(self, message: str) -> None:
+        """Record a problem once (not again while it repeats)."""
+        if not self.errors or self.errors[-1] != message:
+            self.errors.append(message)
+
     # -- the thread ------------------------------------------------------------------------
 
     def _run(self) -> None:
@@ -443,40 +621,27 @@ class FakeIioDevice:
                 with self._lock:
                     wake_ns = self._tick(time.monotonic_ns())
             except OSError as exc:
-                message = f"twin tick failed: {exc}"
-                if not self.errors or self.errors[-1] != message:
-                    self.errors.append(message)
+                self._note(f"twin tick failed: {exc}")
                 wake_ns = time.monotonic_ns() + POLL_NS
-            self._stop.wait(max(0, wake_ns - time.monotonic_ns()) / 1e9)
+            if wake_ns is None:
+                self._stop.wait()       # nothing periodic (mcp3008): the servers do it all
+            else:
+                self._stop.wait(max(0, wake_ns - time.monotonic_ns()) / 1e9)
 
-    def _tick(self, now: int) -> int:
-        """Do what is due; return when something is due next [monotonic ns]."""
+    def _tick(self, now: int) -> int | None:
+        """Do what is due; return when something is due next [monotonic ns], None: never."""
+        if not self.buffered:
+            return None
         if not self._present:
             return now + POLL_NS
-        if self.buffered:
-            if now >= self._next_config:
-                self._poll_config()
-                self._next_config = _advance(self._next_config, CONFIG_POLL_NS, now)
-            if now >= self._next_poll or self._capture is not None:
-                self._poll_enable(now)      # while capturing: before every scan written
-                if now >= self._next_poll:
-                    self._next_poll = _advance(self._next_poll, POLL_NS, now)
-        for ch in self._channels:
-            if now >= self._next_file[ch.name]:
-                rate = (self.file_rate_hz if self.template == "mcp3008"
-                        else min(self._rate[ch.name], self.file_rate_hz))
-                if not self._driven(ch):
-                    # floating or faulted inputs: refreshed slowly, to spare the file system
-                    rate = min(rate, UNDRIVEN_FILE_RATE_HZ)
-                self._next_file[ch.name] = _advance(self._next_file[ch.name],
-                                                    round(1e9 / rate), now)
-                code = self._convert(ch, now)
-                if code != self._codes[ch.name]:
-                    self._replace(f"in_{ch.name}_raw", f"{code}\n")
-                    self._codes[ch.name] = code
-        wake = [*self._next_file.values()]
-        if self.buffered:
-            wake += [self._next_poll, self._next_config]
+        if now >= self._next_config:
+            self._poll_config()
+            self._next_config = _advance(self._next_config, CONFIG_POLL_NS, now)
+        if now >= self._next_poll or self._capture is not None:
+            self._poll_enable(now)      # while capturing: before every scan written
+            if now >= self._next_poll:
+                self._next_poll = _advance(self._next_poll, POLL_NS, now)
+        wake = [self._next_poll, self._next_config]
         if self._capture is not None:
             self._emit_due(now)
             wake.append(self._capture.next_ns)
@@ -553,10 +718,13 @@ class FakeIioDevice:
                 self._start_capture(now)            # stays off, the next poll tries again
         elif not state and self._capture is not None:
             self._capture = None
+            self._suspend_ns = now + ADS1015_SLEEP_DELAY_NS     # postdisable: power off
             self._drain()       # nothing of this run may be read as the next run's data
 
     def _start_capture(self, now: int) -> None:
-        self._capture = None
+        if self._capture is not None:
+            self._capture = None
+            self._suspend_ns = now + ADS1015_SLEEP_DELAY_NS
         self._poll_config()     # rate, scale and clock written before enable apply to this run
         enabled = [ch for ch in self._channels
                    if kstrtobool(self._settled(f"buffer0/in_{ch.name}_en"))]
@@ -589,6 +757,10 @@ class FakeIioDevice:
         self._drain()
         channel = enabled[0]
         rate = float(self._rate[channel.name])
+        # preenable powers the chip; the trigger handler programs the MUX for this channel
+        self._suspend_ns = None
+        self._mux = (channel.scan_index, self._pga[channel.name], self._rate[channel.name])
+        self._conv_invalid = False
         self._capture = _Capture(channel, packer, timestamp, CLOCKS[self._clock], rate, now,
                                  capacity, next_ns=now + round(1e9 / rate))
 

@@ -1,16 +1,23 @@
-"""The fake IIO tree on its own: the files the kernel drivers make, live values, the packed
-scans on the FIFO read with plain os calls (no driver code), refusals, removal."""
+"""The fake IIO tree on its own: the files the kernel drivers make, values converted when
+``_raw`` is read (with the kernel drivers' waits), the packed scans on the FIFO read with
+plain os calls, refusals, removal. Driver code only where the time its one-shot read takes is
+measured."""
 
+import errno
 import os
 import select
+import stat
+import statistics
 import struct
 import sys
+import threading
 import time
 
 import pytest
 
+from drivers.adc.iio import IioAdc
 from sims.analog import AnalogInputs
-from sims.iio_tree import FakeIioDevice, format_fractional_log2, kstrtobool
+from sims.iio_tree import FakeIioDevice, ads1015_conv_time_us, format_fractional_log2, kstrtobool
 from tests.conftest import wait_for
 
 ENDIAN = "le" if sys.byteorder == "little" else "be"
@@ -55,9 +62,52 @@ def make(tmp_path, pins):
         fake.close()
 
 
+class Recorder:
+    """A source that remembers when it was sampled."""
+
+    def __init__(self, volts: float) -> None:
+        self.volts = volts
+        self.sampled: list[int] = []
+
+    def __call__(self, mono_ns: int) -> float:
+        self.sampled.append(mono_ns)
+        return self.volts
+
+
 def _read(fake, relative):
     with open(os.path.join(fake.path, relative)) as handle:
         return handle.read()
+
+
+def _raw(fake, channel):
+    """Read ``in_<channel>_raw`` as drivers.adc.iio does: open, one read, close."""
+    fd = os.open(os.path.join(fake.path, f"in_{channel}_raw"), os.O_RDONLY | os.O_CLOEXEC)
+    try:
+        return os.read(fd, 4096).decode("ascii")
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture
+def open_adc():
+    opened = []
+
+    def make(fake):
+        adc = IioAdc(fake.template, iio_root=fake.root, dev_dir=fake.dev_dir)
+        adc.open()
+        opened.append(adc)
+        return adc
+
+    yield make
+    for adc in opened:
+        adc.close()
+
+
+def _timed_read(adc, channel):
+    """(code, elapsed ns) of one one-shot read through the driver."""
+    start = time.monotonic_ns()
+    sample = adc.read(channel)
+    return sample.raw, time.monotonic_ns() - start
 
 
 def _write(fake, relative, text):
@@ -90,7 +140,10 @@ def test_ads1015_tree_is_laid_out_as_ti_ads1015_does(make):
     assert os.readlink(os.path.join(fake.path, "scan_elements")) == "buffer0"
     assert _read(fake, "in_voltage0_raw") == "16000\n"
     assert _read(fake, "in_voltage0-voltage1_raw") == "12000\n"
+    raw = os.path.join(fake.path, "in_voltage0_raw")
+    assert stat.S_ISFIFO(os.stat(raw).st_mode) and not os.path.isfile(raw)   # a deviation
     assert not [n for n in os.listdir(os.path.dirname(fake.path)) if n.startswith(".")]
+    assert not [n for n in os.listdir(fake.path) if n.startswith(".")]
     assert os.path.exists(fake.char_device)
 
 
@@ -126,20 +179,123 @@ def test_kernel_formatting_and_booleans():
         True, False, True, False, True, False, None, None]
 
 
-def test_raw_files_follow_the_source_and_are_never_torn(make, level):
-    fake = make(sampling_frequency=860, file_rate_hz=500)
-    level.volts = 0.5
-    wait_for(lambda: _read(fake, "in_voltage0_raw") == "8000\n", 2, "the new code")
-    values = set()
-    reads = 0
-    deadline = time.monotonic() + 5
-    while len(values) < 20 or reads < 2000:
-        assert time.monotonic() < deadline, f"{len(values)} codes in {reads} reads"
-        level.volts = 0.001 * (reads % 500)
-        text = _read(fake, "in_voltage0_raw")
-        values.add(int(text))            # a torn or empty read would not parse
-        assert text.endswith("\n")
-        reads += 1
+@pytest.mark.parametrize("template", ["ads1015", "mcp3008"])
+def test_raw_reads_convert_when_read_and_are_never_torn(make, level, template):
+    fake = make(template=template, sampling_frequency=860, vref_mv=2048)
+    lsb_v = 0.0000625 if template == "ads1015" else 0.002
+    for reads in range(2000):
+        level.volts = lsb_v * (reads % 500)
+        # one read as the driver does, or read to EOF; fresh: never a period old
+        text = _raw(fake, "voltage0") if reads % 2 else _read(fake, "in_voltage0_raw")
+        assert text == f"{reads % 500}\n"
+    assert fake.conversions == 2000 and fake.errors == []
+
+
+@pytest.mark.parametrize("template", ["ads1015", "mcp3008"])
+def test_a_step_is_seen_by_the_first_read_after_it(make, pins, template):
+    fake = make(template=template, sampling_frequency=860)
+    step_ns = time.monotonic_ns() + 30_000_000
+    pins.connect(0, lambda mono_ns: 1.0 if mono_ns >= step_ns else 0.0)
+    assert _raw(fake, "voltage0") == "0\n"
+    wait_for(lambda: time.monotonic_ns() >= step_ns, 2, "the step")
+    assert int(_raw(fake, "voltage0")) > 0
+
+
+def test_ads1015_channel_change_waits_two_conversions_plus_10_percent(make, pins, open_adc):
+    fake = make(sampling_frequency=860)
+    recorder = Recorder(1.0)
+    pins.connect(0, recorder)
+    adc = open_adc(fake)
+    conv_ns = ads1015_conv_time_us(860, 860) * 1000         # 2558 us
+    first_ns = ads1015_conv_time_us(128, 860) * 1000        # from the reset value's 128 SPS
+    code, elapsed = _timed_read(adc, "voltage1")
+    assert code == 4000 and elapsed >= first_ns
+    changes = []
+    for _ in range(10):
+        start = time.monotonic_ns()
+        code, elapsed = _timed_read(adc, "voltage0")
+        assert code == 16000
+        assert recorder.sampled[-1] >= start + conv_ns      # converted at the end of the wait
+        changes.append(elapsed)
+        changes.append(_timed_read(adc, "voltage1")[1])
+    assert min(changes) >= conv_ns
+    assert statistics.median(changes) < 20 * conv_ns
+    same = []
+    for _ in range(20):
+        start = time.monotonic_ns()
+        code, elapsed = _timed_read(adc, "voltage0")
+        assert code == 16000 and start <= recorder.sampled[-1] <= start + elapsed
+        same.append(elapsed)
+    assert statistics.median(same) < 0.5 * conv_ns          # the latest conversion, at once
+
+
+def test_ads1015_scale_change_on_the_same_channel_reprograms_too(make, open_adc):
+    fake = make(sampling_frequency=860)
+    adc = open_adc(fake)
+    adc.read("voltage0")
+    _write(fake, "in_voltage0_scale", "0.125\n")
+    wait_for(lambda: _read(fake, "in_voltage0_scale") == "0.125000000\n", 2, "the scale")
+    start = time.monotonic_ns()
+    assert _raw(fake, "voltage0") == "8000\n"
+    assert time.monotonic_ns() - start >= ads1015_conv_time_us(860, 860) * 1000
+
+
+def test_ads1015_wakes_from_autosuspend_with_a_full_wait(make, open_adc, monkeypatch):
+    monkeypatch.setattr("sims.iio_tree.ADS1015_SLEEP_DELAY_NS", 100_000_000)
+    fake = make(sampling_frequency=860)
+    adc = open_adc(fake)
+    adc.read("voltage0")
+    conv_ns = ads1015_conv_time_us(860, 860) * 1000
+    assert statistics.median(_timed_read(adc, "voltage0")[1] for _ in range(5)) < conv_ns / 2
+    idle_from = time.monotonic_ns()
+    wait_for(lambda: time.monotonic_ns() > idle_from + 150_000_000, 2, "the autosuspend")
+    assert _timed_read(adc, "voltage0")[1] >= conv_ns       # resumed: conv_invalid
+
+
+def test_ads1015_readers_of_two_channels_wait_for_each_other(make):
+    fake = make(sampling_frequency=860)
+    _raw(fake, "voltage2")                                  # the MUX is on neither
+    results = {}
+    go = threading.Barrier(3)
+
+    def reader(channel):
+        go.wait()
+        results[channel] = _raw(fake, channel)
+
+    threads = [threading.Thread(target=reader, args=(ch,)) for ch in ("voltage0", "voltage1")]
+    for thread in threads:
+        thread.start()
+    go.wait()
+    start = time.monotonic_ns()
+    for thread in threads:
+        thread.join(5)
+    elapsed = time.monotonic_ns() - start
+    assert results == {"voltage0": "16000\n", "voltage1": "4000\n"}
+    assert elapsed >= 2 * ads1015_conv_time_us(860, 860) * 1000   # one MUX: one after the other
+
+
+def test_mcp3008_converts_at_the_read_without_waiting(make, pins, open_adc):
+    fake = make(template="mcp3008", vref_mv=5000)
+    recorder = Recorder(1.0)
+    pins.connect(0, recorder)
+    adc = open_adc(fake)
+    elapsed = []
+    for channel in ("voltage0", "voltage1") * 10:
+        start = time.monotonic_ns()
+        code, took = _timed_read(adc, channel)
+        assert code == (205 if channel == "voltage0" else 51)
+        if channel == "voltage0":
+            assert start <= recorder.sampled[-1] <= start + took
+        elapsed.append(took)
+    assert statistics.median(elapsed) < 1_000_000           # an SPI transfer, not a 1/DR wait
+
+
+def test_reader_that_closes_without_reading_does_not_disturb_the_next(make):
+    fake = make(sampling_frequency=860)
+    for _ in range(20):
+        os.close(os.open(os.path.join(fake.path, "in_voltage0_raw"), os.O_RDONLY))
+        assert _raw(fake, "voltage0") == "16000\n"
+    assert fake.errors == []
 
 
 def test_written_scale_and_rate_are_honoured_or_refused(make):
@@ -238,6 +394,22 @@ def test_enable_is_refused_as_the_kernel_refuses_it(make, channels, trigger, rea
     assert not fake.capturing
 
 
+def test_raw_read_during_a_capture_is_empty_as_the_kernel_refuses_it(make, fifo):
+    fake = make(sampling_frequency=860)
+    fd = fifo(fake)
+    assert _raw(fake, "voltage3") == "8000\n"
+    _enable(fake, ["voltage0"])
+    assert _raw(fake, "voltage3") == ""            # right after enable: EBUSY on a kernel
+    assert fake.capturing and fake.busy_reads == 1
+    assert "empty read (EBUSY on a kernel)" in fake.errors[-1]
+    assert struct.unpack("=h6xq", _read_bytes(fd, 16))[0] == 16000
+    _write(fake, "buffer0/enable", "0\n")
+    start = time.monotonic_ns()
+    assert _raw(fake, "voltage0") == "16000\n"    # right after disable: converts again,
+    assert time.monotonic_ns() - start < ads1015_conv_time_us(860, 860) * 1000 / 2  # MUX kept
+    assert not fake.capturing
+
+
 def test_kfifo_holds_a_power_of_two_scans_and_drops_the_rest(make, fifo):
     fake = make(sampling_frequency=860)
     fd = fifo(fake)
@@ -261,6 +433,8 @@ def test_remove_and_restore(make, fifo):
     assert not os.path.exists(fake.path) and not os.path.exists(fake.char_device)
     while os.read(fd, 4096):                           # what was queued, then EOF
         pass
+    with pytest.raises(FileNotFoundError):
+        _raw(fake, "voltage0")
     fake.restore()
     with pytest.raises(ValueError, match="remove"):
         fake.restore()
@@ -270,6 +444,73 @@ def test_remove_and_restore(make, fifo):
     assert _read(fake, "in_voltage0_scale") == "0.062500000\n"      # power-on settings
     assert _read(fake, "in_voltage0_raw") == "16000\n"
     assert _read(fake, "buffer0/enable") == "0\n"
+
+
+def _start_blocked_readers(fake):
+    """Readers caught in every state a _raw read can be in at 8 SPS (a 146 ms wait): one in
+    its conversion, one whose server waits for the chip, one waiting in open for a server."""
+    def inode(channel):
+        return os.stat(os.path.join(fake.path, f"in_{channel}_raw")).st_ino
+
+    outcomes = {}
+
+    def reader(name, channel):
+        try:
+            outcomes[name] = _raw(fake, channel)
+        except OSError as exc:
+            outcomes[name] = errno.errorcode[exc.errno]
+
+    threads = []
+    for name, channel in (("converting", "voltage0"), ("waiting for the chip", "voltage1"),
+                          ("in open", "voltage0")):
+        before = inode(channel)
+        thread = threading.Thread(target=reader, args=(name, channel))
+        thread.start()
+        threads.append(thread)
+        if name != "in open":       # accepted: its server renewed the FIFO
+            wait_for(lambda ch=channel, ino=before: inode(ch) != ino, 2, f"reader {name}")
+    return threads, outcomes
+
+
+def _iio_threads():
+    return [t.name for t in threading.enumerate() if t.name.startswith("iio-") and t.is_alive()]
+
+
+def test_remove_restore_and_close_release_blocked_readers(make):
+    fake = make(sampling_frequency=8)
+    threads, outcomes = _start_blocked_readers(fake)
+    start = time.monotonic()
+    fake.remove()
+    assert time.monotonic() - start < 0.5
+    for thread in threads:
+        thread.join(2)
+        assert not thread.is_alive()
+    assert set(outcomes.values()) <= {"", "ENOENT"}, outcomes     # nothing, or gone
+    assert not fake.conversions
+    assert _iio_threads() == ["iio-ads1015"]                      # servers gone, tick left
+    fake.restore()
+    assert _raw(fake, "voltage3") == "8000\n"
+    threads, outcomes = _start_blocked_readers(fake)
+    start = time.monotonic()
+    fake.close()
+    assert time.monotonic() - start < 0.5
+    for thread in threads:
+        thread.join(2)
+        assert not thread.is_alive()
+    assert set(outcomes.values()) <= {"", "ENOENT"}, outcomes
+    assert _iio_threads() == []
+    assert not os.path.exists(fake.path)
+
+
+def test_close_is_quick_and_leaves_no_threads(make):
+    for template in ("ads1015", "mcp3008"):
+        fake = make(template=template)
+        assert len(_iio_threads()) == 1 + (8 if template == "ads1015" else 16)
+        _raw(fake, "voltage0")
+        start = time.monotonic()
+        fake.close()
+        assert time.monotonic() - start < 0.5
+        assert _iio_threads() == []
 
 
 def test_constructor_checks():
