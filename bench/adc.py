@@ -1,14 +1,18 @@
 """ADC backends and the PSD daemon: samples per second through each backend against the
 converter's own rate, and daemon CPU with two pulsed PSDs at 100 Hz.
 
-* Backends, in-process against their twins: ADS1115 single-shot at 860 SPS (the chip's top
-  rate) on a 400 kHz bus; the same driver with instant conversions, no wire time and no
-  sleeps (the driver's own capacity, which must be >= 10x the 860 SPS it will ever get);
-  MCP3008 at 1 MHz (its clock allows 41 667 three-byte reads a second); IIO one-shot reads
-  of a fake sysfs tree; IIO buffered capture at 860 SPS and the scan decoder alone.
-* Daemon CPU: `percept sim` serves two PSD heads, each on its own IIO converter (files and a
-  FIFO, so the twins run in another process), with pulsed emitters at 100 Hz; `percept run`
-  reads them; baseline: the same daemon with no devices.
+* Backends against their twins: ADS1115 single-shot at 860 SPS (the chip's top rate) on a
+  400 kHz bus; the same driver with instant conversions, no wire time and no sleeps (the
+  driver's own capacity, which must be >= 10x the 860 SPS it will ever get); MCP3008 at
+  1 MHz (its clock allows 41 667 three-byte reads a second); IIO one-shot reads of the same
+  channel (the fake tree served by another process); IIO buffered capture at 860 SPS; the
+  scan decoder alone.
+* Daemon CPU: two PSD heads with pulsed emitters at 100 Hz on one MCP3008, read through the
+  kernel's IIO interface (`percept sim` serves the tree: the twin runs in another process,
+  and every read waits for its hand-off through a FIFO), pulsed and continuous; the same
+  against a tree of plain files that answers at once (the daemon's own cost, as with polled
+  SPI); baseline: the same daemon with no devices, and the CPU one timer wake-up costs on
+  this machine (the floor under every paced read).
 """
 
 from __future__ import annotations
@@ -17,10 +21,11 @@ import json
 import os
 import struct
 import subprocess
+import sys
 import tempfile
 import time
 
-from bench.common import cpu_seconds, free_port, percept, stop
+from bench.common import ROOT, cpu_seconds, free_port, percept, stop
 from drivers.adc.ads1115 import Ads1115Adc
 from drivers.adc.iio import IioAdc, ScanLayout, parse_scan_type
 from drivers.adc.mcp3008 import Mcp3008Adc
@@ -73,14 +78,46 @@ def mcp3008() -> float:
         dev.close()
 
 
+TREE_SERVER = """
+import sys
+from sims.analog import AnalogInputs
+from sims.iio_tree import FakeIioDevice
+pins = AnalogInputs(1)
+pins.connect(0, lambda t: 1.234)
+with FakeIioDevice(sys.argv[1] + "/sys", sys.argv[1] + "/dev", pins, sampling_frequency=860):
+    print("ready", flush=True)
+    sys.stdin.read()
+"""
+
+
 def iio_one_shot(tmp: str) -> float:
-    with FakeIioDevice(f"{tmp}/sys", f"{tmp}/dev", _pins(), sampling_frequency=860):
+    """Same-channel reads, the fake tree served by another process (as `percept sim` does:
+    in one process the tree's server threads and the reader fight over one GIL)."""
+    server = subprocess.Popen([sys.executable, "-c", TREE_SERVER, tmp], cwd=ROOT,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None and server.stdout.readline().strip() == "ready"
         adc = IioAdc("ads1015", iio_root=f"{tmp}/sys", dev_dir=f"{tmp}/dev")
         adc.open()
         try:
+            adc.read("voltage0")   # the first read switches the MUX and waits
             return _rate(lambda: adc.read("voltage0"))
         finally:
             adc.close()
+    finally:
+        server.communicate("", timeout=10)
+
+
+def iio_driver_alone(tmp: str) -> float:
+    """The driver's own cost: one-shot reads of a tree of plain files (instant answers)."""
+    _static_tree(tmp)
+    adc = IioAdc("mcp3008", iio_root=f"{tmp}/sys/bus/iio/devices", dev_dir=f"{tmp}/dev",
+                 bits=10)
+    adc.open()
+    try:
+        return _rate(lambda: adc.read("voltage0"))
+    finally:
+        adc.close()
 
 
 def iio_buffered(tmp: str) -> tuple[float, int]:
@@ -153,6 +190,23 @@ def _measure(config: str, window_s: float = 15.0) -> tuple[float, dict]:
     return used, snapshot
 
 
+def _static_tree(root: str) -> None:
+    """An mcp3008 IIO tree of plain files with fixed codes: a converter that answers at once
+    (as polled SPI does), so the daemon's own cost shows without a twin's hand-off."""
+    device = f"{root}/sys/bus/iio/devices/iio:device0"
+    os.makedirs(device, exist_ok=True)
+    files = {"name": "mcp3008", "in_voltage_scale": "3.222656250"}
+    for channel, code in enumerate((300, 150, 280, 160)):
+        files[f"in_voltage{channel}_raw"] = str(code)
+    for name, text in files.items():
+        with open(f"{device}/{name}", "w") as f:
+            f.write(text + "\n")
+    for gpio in (17, 18):
+        os.makedirs(f"{root}/sys/class/gpio/gpio{gpio}", exist_ok=True)
+        with open(f"{root}/sys/class/gpio/gpio{gpio}/value", "w") as f:
+            f.write("0\n")
+
+
 def daemon_cpu(tmp: str) -> dict:
     """`percept sim` serves the converter (files, FIFOs: another process); `percept run`
     reads it as /sys, pulsed and continuous, against the same daemon with no devices."""
@@ -178,8 +232,11 @@ def daemon_cpu(tmp: str) -> dict:
         steady_cpu, _ = _measure(steady)
     finally:
         stop(sim)
-    return {"idle": idle_cpu, "busy": busy_cpu, "steady": steady_cpu,
-            "devices": snapshot["devices"]}
+    _static_tree(f"{tmp}/static")
+    _daemon_config(f"{tmp}/static.toml", f"{tmp}/static")
+    static_cpu, static_snapshot = _measure(f"{tmp}/static.toml")
+    return {"idle": idle_cpu, "busy": busy_cpu, "steady": steady_cpu, "static": static_cpu,
+            "devices": snapshot["devices"], "static_devices": static_snapshot["devices"]}
 
 
 def main() -> None:
@@ -192,9 +249,11 @@ def main() -> None:
         ("ADS1115 driver capacity (instant twin)", ads1115(0.0, 0, True), 860,
          "the chip's 860 SPS (target >= 10x)"),
         ("MCP3008 at 1 MHz SPI", mcp3008(), 41_667, "its clock: 41 667 reads/s"),
-        ("IIO one-shot sysfs reads (ads1015 tree)", iio_one_shot(f"{tmp}/one"), 860,
+        ("IIO one-shot reads, same channel (ads1015)", iio_one_shot(f"{tmp}/one"), 860,
          "the chip's 860 SPS"),
     ]
+    rows.append(("IIO driver alone, a tree of plain files", iio_driver_alone(f"{tmp}/plain"),
+                 860, "the chip's 860 SPS (target >= 10x)"))
     buffered, dropped = iio_buffered(f"{tmp}/buf")
     rows.append(("IIO buffered capture at 860 SPS", buffered, 860, f"requested ({dropped} "
                  "scans dropped)"))
@@ -209,6 +268,9 @@ def main() -> None:
     print(f"{f'two pulsed PSDs on one MCP3008 via IIO ({rate:.0f}/s)':<48} "
           f"{100 * r['busy']:>6.2f} %   (target < 3 %)")
     print(f"{'the same, emitters always on (continuous)':<48} {100 * r['steady']:>6.2f} %")
+    static_rate = sum(d["rate_hz"] for d in r["static_devices"])
+    print(f"{f'pulsed, a tree that answers at once ({static_rate:.0f}/s)':<48} "
+          f"{100 * r['static']:>6.2f} %   (no twin hand-off per read)")
     print(f"{'one timer wake-up on this machine':<48} {wakeup_cost_us():>6.1f} us CPU "
           "(pulsed: 2 a measurement, continuous: 1)")
     bad = [d["name"] for d in devices if d["state"] != "STREAMING"]

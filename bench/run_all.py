@@ -7,13 +7,13 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench import cpu, decoder, latency, processing, sick  # noqa: E402
+from bench import adc, cpu, decoder, latency, processing, sick  # noqa: E402
 
 
 def main() -> None:
     for name, module in (("decoder throughput", decoder), ("end-to-end latency", latency),
                          ("daemon CPU", cpu), ("SICK LMS2xx", sick),
-                         ("processing", processing)):
+                         ("ADC and PSD", adc), ("processing", processing)):
         print(f"== {name} ==", flush=True)
         module.main()
         print(flush=True)

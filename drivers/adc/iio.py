@@ -434,6 +434,9 @@ class IioAdc:
         path = os.path.join(self._require_path(), f"in_{channel}_raw")
         text = _read_attr(path)
         stamp = time.monotonic_ns()
+        if not text:
+            # the kernel says EBUSY while a buffered capture runs; a twin can only go silent
+            raise TransportError(f"{path}: no value (device busy: a buffered capture running?)")
         return scale.sample(channel, _parse_int(path, text), stamp)
 
     # -- buffered capture ------------------------------------------------------------------

@@ -492,3 +492,13 @@ def test_stream_ends_with_device_not_found_when_the_device_goes(ads, open_adc):
     with pytest.raises(DeviceNotFound, match="went away"):
         _collect(adc, 10_000, timeout_s=3)
     adc.close()                                   # enable is gone: closing still works
+
+
+def test_a_one_shot_read_during_a_capture_is_a_busy_device(ads, open_adc):
+    adc = open_adc(ads, trigger="hrtimer0")
+    adc.start_stream(("voltage0",), 860)
+    _collect(adc, 1)
+    with pytest.raises(TransportError, match="busy"):
+        adc.read("voltage3")
+    adc.stop_stream()
+    assert adc.read("voltage3").volts == pytest.approx(VOLTS[3], abs=1e-3)
