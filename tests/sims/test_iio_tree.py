@@ -224,7 +224,8 @@ def test_ads1015_channel_change_waits_two_conversions_plus_10_percent(make, pins
     for _ in range(20):
         start = time.monotonic_ns()
         code, elapsed = _timed_read(adc, "voltage0")
-        assert code == 16000 and start <= recorder.sampled[-1] <= start + elapsed
+        end = time.monotonic_ns()
+        assert code == 16000 and start <= recorder.sampled[-1] <= end
         same.append(elapsed)
     assert statistics.median(same) < 0.5 * conv_ns          # the latest conversion, at once
 
@@ -283,9 +284,10 @@ def test_mcp3008_converts_at_the_read_without_waiting(make, pins, open_adc):
     for channel in ("voltage0", "voltage1") * 10:
         start = time.monotonic_ns()
         code, took = _timed_read(adc, channel)
+        end = time.monotonic_ns()
         assert code == (205 if channel == "voltage0" else 51)
         if channel == "voltage0":
-            assert start <= recorder.sampled[-1] <= start + took
+            assert start <= recorder.sampled[-1] <= end   # sampled during the read
         elapsed.append(took)
     assert statistics.median(elapsed) < 1_000_000           # an SPI transfer, not a 1/DR wait
 
