@@ -96,6 +96,22 @@ float32 quality
 float32 distance
 float32 temperature
 """,
+    # one encoder reading: what the device sent and what the driver made of it
+    "percept_msgs/msg/EncoderStatus": """
+uint8 STATUS_OK=0
+uint8 STATUS_JUMP=1
+uint8 STATUS_NODE_LOST=2
+uint8 STATUS_EMERGENCY=3
+std_msgs/Header header
+string joint
+uint8 status
+int64 raw
+int64 counts
+uint32 counts_per_rev
+uint32 jumps
+uint32 wraps
+uint16 emergency_code
+""",
 }
 
 
@@ -135,6 +151,7 @@ PROJECTED_OBJECTS = "percept_msgs/msg/ProjectedObjects"
 OBJECT_DISTANCES = "percept_msgs/msg/ObjectDistances"
 TRIANGULATION_UNCERTAINTY = "percept_msgs/msg/TriangulationUncertainty"
 PSD_SPOT = "percept_msgs/msg/PsdSpot"
+ENCODER_STATUS = "percept_msgs/msg/EncoderStatus"
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3

@@ -30,6 +30,7 @@ KINDS: dict[str, str] = {
     "sick_pls": "acquisition.kinds.sick:SICK_PLS",
     "psd": "acquisition.kinds.psd:PSD",
     "ir_ranger": "acquisition.kinds.psd:IR_RANGER",
+    "can_encoder": "acquisition.kinds.can:CAN_ENCODER",
 }
 
 

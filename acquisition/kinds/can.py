@@ -1,0 +1,212 @@
+"""Glue for the CAN encoders: ``kind = "can_encoder"`` (a raw-frame node: X4 quadrature
+counter, or an absolute Gray or binary code with single- and multi-turn bits).
+
+Streams: ``joint_state`` (``sensor_msgs/msg/JointState``: one joint, position [rad]
+continuous over turns, velocity [rad/s]) and ``status`` (``percept_msgs/msg/EncoderStatus``:
+raw and continuous counts, jumps, wraps). Encoders that name the same ``interface`` and
+``channel`` share one bus and one session.
+
+Twins: with ``interface = "slcan"`` the daemon (and ``percept sim``) starts a USB-CAN adapter
+twin on a pseudo-terminal (:mod:`sims.slcan_adapter`) and the encoder nodes behind it on the
+adapter's bus; their shafts are the robot's wheels in the shared world
+(:mod:`sims.wheels`), so wheel encoders agree with the pose. With ``interface = "virtual"``
+the nodes sit on an in-process virtual bus.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.config import Config, DeviceConfig
+from acquisition.errors import ConfigError
+from acquisition.registry import Publication, SessionContext, TwinContext, TwinHandle
+from acquisition.schema import Key
+from drivers.can.bus import BITRATES, CanSettings, open_bus
+from drivers.can.raw_frame import RawEncoderCodec, RawLayout
+from drivers.can.raw_session import RawEncoder, RawEncoderSession
+from drivers.can.reading import EncoderReading
+
+BUS_KEYS = (
+    Key("interface", (str,), "slcan",
+        "python-can interface: socketcan (robot), slcan (USB-CAN adapter on a serial port) "
+        "or virtual (in-process tests)", schema.one_of("socketcan", "slcan", "virtual")),
+    Key("channel", (str,), "",
+        "socketcan: the interface (can0); slcan: the adapter's serial port; required unless "
+        "twin = true"),
+    Key("bitrate", (int,), 500_000, "CAN bit rate [bit/s] (slcan sets the adapter's)",
+        schema.one_of(*BITRATES)),
+)
+
+RAW_KEYS = (
+    *BUS_KEYS,
+    Key("can_id", (int,), schema.REQUIRED, "CAN id of the encoder's frame",
+        schema.in_range(0, 0x1FFFFFFF)),
+    Key("extended", (bool,), False, "29-bit id"),
+    Key("offset", (int,), 0, "first byte of the position field", schema.in_range(0, 7)),
+    Key("width", (int,), 4, "bytes of the position field", schema.in_range(1, 8)),
+    Key("byte_order", (str,), "little", "little or big", schema.one_of("little", "big")),
+    Key("code", (str,), "quadrature",
+        "quadrature (X4 counter), gray or binary (absolute, turn << single_turn_bits | step)",
+        schema.one_of("quadrature", "gray", "binary")),
+    Key("counter_bits", (int,), 32, "quadrature: the counter wraps at 2^counter_bits",
+        schema.one_of(16, 32)),
+    Key("lines_per_rev", (int,), 1024, "quadrature: disc lines per revolution (X4: 4 counts "
+        "a line)", schema.in_range(1, 1_000_000)),
+    Key("single_turn_bits", (int,), 13, "absolute: bits per revolution", schema.in_range(1, 32)),
+    Key("multi_turn_bits", (int,), 12, "absolute: bits of the turn counter",
+        schema.in_range(0, 32)),
+    Key("joint", (str,), "", "JointState name (default: the device name)"),
+    Key("invert", (bool,), False, "count the other way (a wheel mounted mirrored)"),
+    Key("period_s", (float,), 0.01, "the node's frame period [s]", schema.in_range(1e-4, 10.0)),
+    Key("max_rev_per_s", (float,), 20.0,
+        "fastest plausible shaft speed [rev/s]: a bigger change between frames is a read error",
+        schema.positive),
+    Key("latency_s", (float,), 0.0005,
+        "frame wire time plus the adapter's delay, subtracted from the receive time [s]",
+        schema.in_range(0.0, 0.1)),
+    Key("wheel", (str,), "left", "twin only: the robot wheel the shaft is (left or right)",
+        schema.one_of("left", "right")),
+    Key("twin_drop_rate", (float,), 0.0, "twin only: probability a frame is lost",
+        schema.in_range(0.0, 1.0)),
+    Key("twin_boundary_rate", (float,), 0.0,
+        "twin only: probability a read is taken on a code boundary", schema.in_range(0.0, 1.0)),
+    Key("twin_scale_error", (float,), 0.0,
+        "twin only: the shaft turns (1 + this) times the wheel model (a worn tyre)",
+        schema.in_range(-0.5, 0.5)),
+)
+
+
+def bus_link(device: DeviceConfig) -> str:
+    q = device.params
+    channel = q["channel"] or ("twin-can" if device.twin else device.name)
+    return f"{q['interface']}:{channel}"
+
+
+def counts_per_rev(device: DeviceConfig) -> int:
+    q = device.params
+    return 4 * q["lines_per_rev"] if q["code"] == "quadrature" else 1 << q["single_turn_bits"]
+
+
+class CanEncoderKind:
+    name = "can_encoder"
+    keys = RAW_KEYS
+
+    def codec(self, device: DeviceConfig) -> RawEncoderCodec:
+        q = device.params
+        return RawEncoderCodec(q["code"], q["counter_bits"], q["single_turn_bits"],
+                               q["multi_turn_bits"])
+
+    def layout(self, device: DeviceConfig) -> RawLayout:
+        q = device.params
+        return RawLayout(q["can_id"], q["extended"], q["offset"], q["width"], q["byte_order"])
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        ids: dict[tuple[str, int, bool], str] = {}
+        for device in devices:
+            q = device.params
+
+            def refuse(key: str, message: str, device: DeviceConfig = device) -> None:
+                raise ConfigError(config.path, message, device=device.name, key=key)
+
+            if not device.twin and not q["channel"]:
+                refuse("channel", "missing required key (no twin = true)")
+            if q["interface"] == "socketcan" and device.twin:
+                refuse("interface", "twins serve slcan (an adapter on a pty) or virtual")
+            try:
+                self.layout(device)
+                codec = self.codec(device)
+            except ValueError as exc:
+                refuse("can_id", str(exc))
+            if codec.bits > 8 * q["width"]:
+                refuse("width", f"a {codec.bits}-bit code does not fit {q['width']} bytes")
+            key = (bus_link(device), q["can_id"], q["extended"])
+            if key in ids:
+                refuse("can_id", f"id {q['can_id']:#x} is already used on this bus by "
+                       f"{ids[key]!r}")
+            ids[key] = device.name
+        for other in config.devices:
+            if other.kind != self.name and "interface" in other.params and any(
+                    bus_link(other) == bus_link(d) for d in devices):
+                raise ConfigError(config.path, "one kind of encoder per bus: the bus is "
+                                  f"used by {self.name} devices", device=other.name,
+                                  key="channel")
+
+    def link_id(self, device: DeviceConfig) -> str:
+        return bus_link(device)
+
+    def period_s(self, device: DeviceConfig, link_size: int) -> float:
+        return device.params["period_s"]
+
+    def streams(self, device: DeviceConfig) -> dict[str, str]:
+        return {"joint_state": messages.JOINT_STATE, "status": messages.ENCODER_STATUS}
+
+    def temperature_key(self, device: DeviceConfig) -> str:
+        return ""
+
+    def _encoder(self, device: DeviceConfig) -> RawEncoder:
+        q = device.params
+        per_rev = counts_per_rev(device)
+        codec = self.codec(device)
+        # a change bigger than the shaft can turn in two frame periods is a read error
+        max_step = min(codec.modulus // 2 - 1,
+                       max(2, math.ceil(q["max_rev_per_s"] * per_rev * 2 * q["period_s"])))
+        return RawEncoder(device.name, q["joint"] or device.name, self.layout(device), codec,
+                          per_rev, max_step, q["invert"], q["latency_s"])
+
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> RawEncoderSession:
+        q = devices[0].params
+        settings = CanSettings(q["interface"], port or q["channel"], q["bitrate"])
+
+        def opener(**kwargs: Any) -> Any:
+            return open_bus(settings, **kwargs)
+
+        return RawEncoderSession(opener, [self._encoder(d) for d in devices], stop=ctx.stop)
+
+    def to_publications(self, device: DeviceConfig, value: EncoderReading,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
+        stamp = to_wall_ns(value.stamp_mono_ns)
+        header = messages.header(stamp, device.frame_id)
+        joint_state = messages.TYPESTORE.types[messages.JOINT_STATE](
+            header=header, name=[value.joint], position=_array(value.position_rad),
+            velocity=_array(value.velocity_rad_s), effort=_array())
+        status = messages.TYPESTORE.types[messages.ENCODER_STATUS](
+            header=header, joint=value.joint, status=int(value.status), raw=value.raw,
+            counts=value.counts, counts_per_rev=value.counts_per_rev, jumps=value.jumps,
+            wraps=value.wraps, emergency_code=value.emergency_code)
+        return [Publication("joint_state", messages.JOINT_STATE, joint_state, stamp),
+                Publication("status", messages.ENCODER_STATUS, status, stamp)]
+
+    def status_fields(self, device: DeviceConfig, value: EncoderReading) -> dict[str, Any]:
+        return {"position_rad": round(value.position_rad, 5), "encoder_status":
+                value.status.name}
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.can_twins import CanBusTwin
+
+        q = devices[0].params
+        link = port or os.path.join(ctx.link_dir, "can-" + "-".join(d.name for d in devices))
+        bus = CanBusTwin(q["interface"], link, q["bitrate"], ctx.world, ctx.clock.start_mono_ns)
+        for index, device in enumerate(devices):
+            p = device.params
+            bus.add_raw_node(device.name, self.layout(device), p["code"], p["lines_per_rev"],
+                             p["counter_bits"], p["single_turn_bits"], p["multi_turn_bits"],
+                             p["wheel"], p["invert"], p["period_s"],
+                             seed=ctx.seed * 31 + index, drop_rate=p["twin_drop_rate"],
+                             boundary_rate=p["twin_boundary_rate"],
+                             scale_error=p["twin_scale_error"])
+        return TwinHandle(tuple(d.name for d in devices), bus.port, bus)
+
+
+def _array(*values: float) -> Any:
+    import numpy as np
+
+    return np.array(values, dtype=np.float64)
+
+
+CAN_ENCODER = CanEncoderKind()

@@ -1,0 +1,1 @@
+"""CAN encoders: codecs, sessions."""

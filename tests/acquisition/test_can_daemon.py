@@ -1,0 +1,200 @@
+"""Raw-frame CAN encoders through the daemon against their node twins: wheel angles that
+agree with the world, and the faults of figure 8.4's discs."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from acquisition import messages
+from acquisition.bus import open_session
+from acquisition.config import ConfigError, parse
+from acquisition.daemon import Daemon
+from tests.conftest import free_port, wait_for
+
+LEFT = {"name": "left", "kind": "can_encoder", "interface": "virtual", "can_id": 0x181,
+        "code": "quadrature", "lines_per_rev": 1024, "counter_bits": 16, "wheel": "left",
+        "joint": "left_wheel", "twin": True, "period_s": 0.01}
+RIGHT = {"name": "right", "kind": "can_encoder", "interface": "virtual", "can_id": 0x182,
+         "code": "gray", "wheel": "right", "joint": "right_wheel", "twin": True,
+         "period_s": 0.01}
+
+
+def config(tmp_path, *devices):
+    data = {"bus": {"prefix": f"c{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+            "sim": {"link_dir": str(tmp_path / "links"), "speed_m_s": 0.5},
+            "device": list(devices)}
+    return parse(data, str(tmp_path / "inline.toml"))
+
+
+class Collector:
+    def __init__(self, session, key, msgtype):
+        self.items: list = []
+        self.lock = threading.Lock()
+        self.msgtype = msgtype
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample):
+        message = messages.deserialize(bytes(sample.payload.to_bytes()), self.msgtype)
+        with self.lock:
+            self.items.append(message)
+
+    def snapshot(self):
+        with self.lock:
+            return list(self.items)
+
+
+@pytest.fixture
+def running():
+    made = []
+
+    def start(cfg):
+        daemon = Daemon(cfg)
+        daemon.start()
+        client = open_session(cfg.bus, as_tool=True, wait_s=20)
+        made.append((daemon, client))
+        return daemon, client
+
+    yield start
+    for daemon, client in made:
+        client.close()
+        daemon.shutdown()
+
+
+def truth(daemon, device, stamp_wall_ns):
+    twin = daemon.twins.by_device[device].twin
+    mono = stamp_wall_ns - daemon.clock.offset_ns
+    return twin.wheels.revolutions(daemon.config.device(device).params["wheel"], mono) * math.tau
+
+
+def test_wheel_encoders_agree_with_the_world(tmp_path, running):
+    cfg = config(tmp_path, LEFT, RIGHT)
+    daemon, client = running(cfg)
+    prefix = cfg.bus.prefix
+    joints = {n: Collector(client, f"{prefix}/can_encoder/{n}/joint_state", messages.JOINT_STATE)
+              for n in ("left", "right")}
+    status = Collector(client, f"{prefix}/can_encoder/left/status", messages.ENCODER_STATUS)
+    wait_for(lambda: all(len(c.snapshot()) >= 150 for c in joints.values()), 15, "joints")
+    for name, collector in joints.items():
+        message = collector.snapshot()[-1]
+        assert list(message.name) == [f"{name}_wheel"]
+        per_count = math.tau / (4096 if name == "left" else 8192)
+        # within 3 counts and 2 ms of the stamp (the receive path's jitter)
+        slack = 3 * per_count + abs(message.velocity[0]) * 0.002
+        assert message.position[0] == pytest.approx(
+            truth(daemon, name, messages.stamp_ns(message.header)), abs=slack)
+        assert message.velocity[0] > 0          # the robot drives forward
+    last = status.snapshot()[-1]
+    assert last.counts_per_rev == 4096 and last.status == 0 and last.raw == last.counts % 65536
+
+
+def test_quadrature_counter_unwraps_across_16_bits(tmp_path, running):
+    # 64 lines: 256 counts a revolution, so the 16-bit counter wraps every 256 turns; the
+    # twin's shaft starts at 0 and the robot drives: start the counter near the top instead
+    cfg = config(tmp_path, {**LEFT, "lines_per_rev": 64})
+    daemon, client = running(cfg)
+    node = daemon.twins.by_device["left"].twin.nodes["left"]
+    node.disc.offset = 65536 - 300        # the counter is about to wrap
+    device = daemon.devices["left"]
+    wait_for(lambda: device.snapshot().get("wraps", 0) >= 1, 20, "a wrap of the counter")
+    # moving the counter under a running driver is a jump: rejected, then resynchronised
+    assert device.snapshot()["frames_bad"] <= 3
+    published = device.published
+    wait_for(lambda: device.published >= published + 20, 10, "readings after the wrap")
+    value = device.last_value
+    assert value.status == 0 and value.counts > 65536 - 300   # continuous across the wrap
+
+
+@pytest.mark.parametrize("code", ["binary", "gray"])
+def test_code_boundary_reads_binary_jumps_are_rejected_gray_is_one_step(tmp_path, code):
+    """The disc sits on the half-turn boundary (0 1111 1111 1111 -> 1 0000 0000 0000) and is
+    read with some rings switched and others not: binary can read anything, Gray one step."""
+    import can
+
+    from acquisition.registry import SessionContext, get_kind
+    from sims.encoder_disc import AbsoluteDisc
+
+    device = config(tmp_path, {**RIGHT, "code": code, "interface": "virtual",
+                               "channel": f"b{free_port()}", "twin": False}).devices[0]
+    kind = get_kind("can_encoder")
+    session = kind.build_session([device], "", SessionContext(lambda n: (lambda: 20.0),
+                                                              threading.Event()))
+    node = can.Bus(interface="virtual", channel=device.params["channel"])
+    disc = AbsoluteDisc(13, 12, gray=code == "gray", seed=4)
+    layout = kind.layout(device)
+    readings = []
+    try:
+        session.open()
+        boundary = 0.5                       # revolutions: position 4096
+        for i in range(200):
+            # every other read is taken on the boundary; the clean ones read 4095 or 4096
+            clean = disc.code(boundary + (1e-6 if i % 4 else -1e-6))
+            word = clean if i < 5 or i % 2 else disc.code_on_boundary(boundary)
+            node.send(can.Message(arbitration_id=0x182, is_extended_id=False,
+                                  data=layout.insert(word)))
+            deadline_reads = 0
+            while len(readings) <= i and deadline_reads < 50:
+                readings += [m.value for m in session.poll()]
+                deadline_reads += 1
+        published = [r.counts for r in readings if r.status == 0]
+        assert published, "nothing accepted"
+        jumps = session.stats("right").extra["jumps"]
+        max_step = session.encoders[0x182].max_step
+        if code == "gray":
+            assert all(4095 <= c <= 4096 for c in published), "Gray: more than one step off"
+            assert jumps == 0
+        else:
+            # binary reads anything; what is further than the shaft can turn is caught, what
+            # is nearer cannot be told from motion (why discs are Gray-coded)
+            assert all(abs(c - 4096) <= max_step for c in published)
+            assert jumps > 10
+            assert any(abs(c - 4096) > 1 for c in published)
+    finally:
+        session.close()
+        node.shutdown()
+
+
+def test_a_skipped_count_stays_and_lost_frames_do_not_move_the_wheel(tmp_path, running):
+    cfg = config(tmp_path, {**LEFT, "twin_drop_rate": 0.3})
+    daemon, client = running(cfg)
+    device = daemon.devices["left"]
+    wait_for(lambda: device.published >= 40, 10, "readings")
+    twin = daemon.twins.by_device["left"].twin
+    twin.fault("skip", {"count": 5})
+    published = device.published
+    wait_for(lambda: device.published >= published + 20, 10, "readings after the skip")
+    value = device.last_value
+    expected = truth(daemon, "left", daemon.clock.to_wall_ns(value.stamp_mono_ns))
+    per_count = math.tau / 4096
+    slack = 3 * per_count + abs(value.velocity_rad_s) * 0.002
+    assert value.position_rad == pytest.approx(expected - 5 * per_count, abs=slack)
+    assert device.snapshot()["missed"] > 0        # the lost frames are counted as gaps
+
+
+def test_silent_node_goes_stale_and_comes_back(tmp_path, running):
+    cfg = config(tmp_path, {**LEFT, "stale_timeout_s": 0.2})
+    daemon, client = running(cfg)
+    device = daemon.devices["left"]
+    wait_for(lambda: device.state == "STREAMING", 10, "streaming")
+    daemon.twins.by_device["left"].twin.fault("silence", {"seconds": 1.0})
+    wait_for(lambda: device.state == "STALE", 5, "STALE")
+    wait_for(lambda: device.state == "STREAMING", 10, "streaming again")
+
+
+@pytest.mark.parametrize(("change", "key"), [
+    ({"code": "gray", "width": 2}, "width"),
+    ({"can_id": 0x800}, "can_id"),
+    ({"twin": False}, "channel"),
+])
+def test_bad_encoder_config_names_the_key(tmp_path, change, key):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**LEFT, **change})
+    assert caught.value.key == key
+
+
+def test_two_encoders_with_one_id_are_refused(tmp_path):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, LEFT, {**RIGHT, "can_id": 0x181})
+    assert caught.value.device == "right" and "already used" in str(caught.value)
