@@ -104,7 +104,11 @@ def test_quadrature_counter_unwraps_across_16_bits(tmp_path, running):
     published = device.published
     wait_for(lambda: device.published >= published + 20, 10, "readings after the wrap")
     value = device.last_value
-    assert value.status == 0 and value.counts > 65536 - 300   # continuous across the wrap
+    # continuous across the wrap: the count still matches the register, modulo its range
+    assert value.status == 0 and value.counts % 65536 == value.raw
+    later = device.published
+    wait_for(lambda: device.published >= later + 10, 10, "more readings")
+    assert 0 < device.last_value.counts - value.counts < 2000   # forward, no jump
 
 
 @pytest.mark.parametrize("code", ["binary", "gray"])
@@ -198,3 +202,27 @@ def test_two_encoders_with_one_id_are_refused(tmp_path):
     with pytest.raises(ConfigError) as caught:
         config(tmp_path, LEFT, {**RIGHT, "can_id": 0x181})
     assert caught.value.device == "right" and "already used" in str(caught.value)
+
+
+def test_encoders_over_an_slcan_adapter_survive_bus_off_and_unplug(tmp_path, running):
+    slcan = {"interface": "slcan", "reconnect_min_s": 0.05, "reconnect_max_s": 0.3,
+             "stale_timeout_s": 0.3, "reopen_after_s": 0.3}
+    cfg = config(tmp_path, {**LEFT, **slcan}, {**RIGHT, **slcan})
+    daemon, client = running(cfg)
+    prefix = cfg.bus.prefix
+    joints = Collector(client, f"{prefix}/can_encoder/right/joint_state", messages.JOINT_STATE)
+    left = daemon.devices["left"]
+    wait_for(lambda: len(joints.snapshot()) >= 50 and left.published >= 100, 15,
+             "both encoders through the adapter")
+    message = joints.snapshot()[-1]
+    slack = 3 * math.tau / 8192 + abs(message.velocity[0]) * 0.003
+    assert message.position[0] == pytest.approx(
+        truth(daemon, "right", messages.stamp_ns(message.header)), abs=slack)
+    twin = daemon.twins.by_device["left"].twin
+    twin.fault("bus_off", {"seconds": 1.0})
+    wait_for(lambda: left.state == "STALE" or left.state == "BACKOFF", 5, "silence noticed")
+    wait_for(lambda: left.state == "STREAMING", 10, "streaming after bus-off")
+    twin.unplug(replug_after_s=0.5)
+    wait_for(lambda: left.state in ("BACKOFF", "STALE"), 5, "the adapter's loss noticed")
+    wait_for(lambda: left.state == "STREAMING" and left.reconnects >= 1, 15,
+             "streaming after the replug")

@@ -1,0 +1,436 @@
+"""A Lawicel / slcan USB-CAN adapter twin: ASCII CAN on a pty, a virtual CAN bus behind it.
+
+Machines here have no SocketCAN, so a driver reaches CAN through python-can's ``slcan``
+interface on a serial port, exactly as it would with a CANable or a CANUSB stick. The twin
+serves the Lawicel command set on the master side of a :class:`PtyLine` and bridges it to an
+in-process ``virtual`` python-can channel, on which the node twins (CANopen encoders, raw
+encoders) live.
+
+Command set (every command ends with CR; ``\\a`` is accepted as a terminator too):
+
+======================  ============================================  ==========================
+command                 effect                                        reply
+======================  ============================================  ==========================
+``Sn`` (0-8)            nominal bitrate, closed only                  CR / BELL
+``sxxyy``               SJA1000 BTR0/BTR1 at 8 MHz, closed only       CR / BELL
+(empty line)            python-can's "no FD data rate" line           CR
+``O`` / ``L``           open / open listen-only; closed and a         CR / BELL
+                        bitrate set (Lawicel: ``O`` needs ``S``/``s``)
+``C``                   close (also when already closed, as the       CR
+                        CANable and Linux slcan firmwares do)
+``tiiildd..``           standard data frame                           ``z\\r`` / BELL
+``Tiiiiiiiildd..``      extended data frame                           ``Z\\r`` / BELL
+``riiil`` / ``R..l``    remote frames                                 ``z\\r`` / ``Z\\r`` / BELL
+``F``                   status flags ``Fxx`` (open only)              ``Fxx\\r`` / BELL
+``V`` / ``v`` / ``N``   version / detail / serial number              ``V1013`` ``vSTM32``
+                                                                      ``NA123``
+``Zn``                  RX timestamps off / on, closed only           CR / BELL
+``Mxxxxxxxx`` ``m..``   acceptance code / mask, closed only           CR / BELL
+======================  ============================================  ==========================
+
+Transmits are refused (BELL) while closed, in listen-only mode and while bus-off; malformed
+commands, unknown commands and commands in the wrong state get BELL. A line longer than any
+command (garbage) is answered with one BELL and skipped up to the next CR.
+
+Received frames go to the pty only while open, as ``tiiildd..``/``Tiiiiiiiildd..``/``riiil``/
+``Riiiiiiiil`` (uppercase hex) + ``ssss`` (ms since the adapter started, modulo 60000) when
+timestamps are on. The acceptance code/mask work as an SJA1000 single filter (mask bit 1 =
+don't care) on the identifier, the RTR bit and, for standard frames, the first two data bytes.
+
+Status flags (``F``): bit 3 data overrun (latched, cleared by reading ``F``), bit 7 bus error,
+bits 2 + 5 + 7 (0xA4: error warning, error passive, bus error) while bus-off.
+
+Modelled physics:
+
+- **Bitrate mismatch.** A pty has no bit timing, so the twin is given the bus's bitrate
+  (``bus_bitrate``). If the client opened the channel at another bitrate, the controller
+  would see only form/stuff errors: frames are dropped in both directions (transmits are
+  still acknowledged with ``z``, as the adapter queues them, but never reach the bus) and
+  ``F`` reports a bus error. ``bus_bitrate=None`` disables the check.
+- **Bus time.** A frame occupies the bus for ``(47 + 8 * dlc) * 1.1`` bits (``67 + ..`` for
+  extended ids; 10 % for bit stuffing; no data bits for remote frames). With ``pace=True``
+  a frame from the virtual bus reaches the pty no earlier than the moment its last bit would
+  have been received, and consecutive frames are spaced by their bus time, so the client
+  never sees more than the bus can carry (at 500 kbit/s about 4 100 8-byte frames/s) even if
+  a node twin pushes faster. Frames are delivered in batches once per millisecond, like a
+  full-speed USB adapter's bulk transfers. Frames the client transmits go onto the virtual
+  bus at once (their bus time is not modelled).
+- **Overrun.** Bytes the pty cannot take are kept (up to ``fifo_bytes``) and sent when the
+  client reads; beyond that, whole received frames are dropped and the overrun flag is set,
+  as an adapter's receive FIFO overflows when the host does not read.
+
+Faults: :meth:`bus_off` (no frames either way, transmits refused, recovers after ``seconds``
+or at :meth:`recover`), :meth:`unplug` / :meth:`replug` (the USB stick pulled out: the pty
+goes away, the client's next write fails; replugging creates a new pty behind the same link
+and a powered-up adapter: closed, no bitrate, timestamps off, filter open).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+
+import can
+
+from sims.pty_line import PtyLine
+
+CR = b"\r"
+BELL = b"\a"
+TERMINATORS = (0x0D, 0x07)
+MAX_LINE = 32  # longest command: T + 8 + 1 + 16 = 26 characters
+
+BITRATES = {0: 10_000, 1: 20_000, 2: 50_000, 3: 100_000, 4: 125_000, 5: 250_000,
+            6: 500_000, 7: 800_000, 8: 1_000_000}
+
+FLAG_ERROR_WARNING = 0x04
+FLAG_OVERRUN = 0x08
+FLAG_ERROR_PASSIVE = 0x20
+FLAG_BUS_ERROR = 0x80
+FLAGS_BUS_OFF = FLAG_ERROR_WARNING | FLAG_ERROR_PASSIVE | FLAG_BUS_ERROR
+
+POLL_S = 0.001  # one full-speed USB frame
+TIMESTAMP_WRAP_MS = 60_000
+
+
+def frame_bits(dlc: int, extended: bool, remote: bool) -> float:
+    """Bits a classic CAN frame occupies on the bus, with interframe space and ~10 % stuffing."""
+    base = 67 if extended else 47
+    return (base + (0 if remote else 8 * dlc)) * 1.1
+
+
+def btr_bitrate(btr0: int, btr1: int, clock_hz: int = 8_000_000) -> int:
+    """Bitrate an SJA1000 runs at with these bus timing registers."""
+    brp = (btr0 & 0x3F) + 1
+    tseg1 = (btr1 & 0x0F) + 1
+    tseg2 = ((btr1 >> 4) & 0x07) + 1
+    return round(clock_hz / (2 * brp * (1 + tseg1 + tseg2)))
+
+
+def _hex(text: str) -> bool:
+    return bool(text) and all(c in "0123456789abcdefABCDEF" for c in text)
+
+
+class SlcanAdapter(threading.Thread):
+    """A Lawicel/slcan USB-CAN adapter on ``line``, bridged to virtual channel ``bus_channel``."""
+
+    VERSION = b"V1013"
+    DETAIL = b"vSTM32"
+    SERIAL = b"NA123"
+
+    def __init__(self, line: PtyLine, bus_channel: str, name: str = "slcan",
+                 bus_bitrate: int | None = 500_000, pace: bool = True,
+                 fifo_bytes: int = 8192) -> None:
+        super().__init__(name=f"twin-{name}", daemon=True)
+        self.device_name = name
+        self.line = line
+        self.bus_channel = bus_channel
+        self.bus_bitrate = bus_bitrate
+        self.pace = pace
+        self.fifo_bytes = fifo_bytes
+        self.bus = can.Bus(interface="virtual", channel=bus_channel, receive_own_messages=False)
+        self.stop_event = threading.Event()
+        self._lock = threading.Lock()  # adapter state, from the thread and from fault calls
+        self._t0 = time.monotonic()
+        self._wall_minus_mono = time.time() - time.monotonic()
+        self._pending = bytearray()  # bytes the pty could not take yet
+        self._held: tuple[can.Message, float] | None = None  # received frame not yet due
+        self._bus_time = 0.0  # monotonic time the bus is busy until
+        self._bus_off_until: float | None = None
+        self._replug_at: float | None = None
+        self.commands: collections.deque[bytes] = collections.deque(maxlen=1000)
+        self.frames_to_client = 0
+        self.frames_from_client = 0
+        self.frames_dropped = 0  # received but not forwarded (closed, filtered, bus-off, ...)
+        self.transmits_dropped = 0  # acknowledged but not sent (bitrate mismatch)
+        self.overruns = 0
+        self._reset_controller()
+
+    # --- controller state -------------------------------------------------------------
+    def _reset_controller(self) -> None:
+        """Power-up state: closed, no bitrate, no timestamps, filter accepting everything."""
+        with self._lock:
+            self.mode = "closed"  # "closed", "open", "listen"
+            self.bitrate: int | None = None
+            self.timestamps = False
+            self.acceptance_code = 0x00000000
+            self.acceptance_mask = 0xFFFFFFFF
+            self._overrun_flag = False
+            self._discard_output = True  # the run thread drops held and unsent bytes
+
+    @property
+    def is_open(self) -> bool:
+        return self.mode != "closed"
+
+    @property
+    def is_bus_off(self) -> bool:
+        until = self._bus_off_until
+        return until is not None and time.monotonic() < until
+
+    @property
+    def bitrate_mismatch(self) -> bool:
+        return (self.bus_bitrate is not None and self.bitrate is not None
+                and self.bitrate != self.bus_bitrate)
+
+    def status_flags(self) -> int:
+        flags = FLAG_OVERRUN if self._overrun_flag else 0
+        if self.is_bus_off:
+            flags |= FLAGS_BUS_OFF
+        if self.bitrate_mismatch:
+            flags |= FLAG_BUS_ERROR
+        return flags
+
+    # --- faults, from any thread ------------------------------------------------------
+    def bus_off(self, seconds: float | None = None) -> None:
+        """The controller goes bus-off; it recovers after ``seconds`` (None: at recover())."""
+        self._bus_off_until = math.inf if seconds is None else time.monotonic() + seconds
+
+    def recover(self) -> None:
+        self._bus_off_until = None
+
+    def unplug(self, replug_after_s: float | None = None) -> None:
+        """Pull the adapter out; with ``replug_after_s`` it comes back by itself."""
+        self._replug_at = None if replug_after_s is None else time.monotonic() + replug_after_s
+        self.line.unplug()
+        self._reset_controller()
+
+    def replug(self) -> None:
+        """Plug it back in: a new pty behind the same link, the adapter freshly powered."""
+        self._replug_at = None
+        self._reset_controller()
+        self.line.plug()
+
+    # --- lifecycle --------------------------------------------------------------------
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def close(self) -> None:
+        self.stop()
+        if self.is_alive() and threading.current_thread() is not self:
+            self.join(timeout=2.0)
+        self.bus.shutdown()
+        self.line.close()
+
+    def run(self) -> None:
+        buf = bytearray()
+        skipping = False  # after a BELL for an overlong line: skip up to the next terminator
+        try:
+            while not self.stop_event.is_set():
+                if self._discard_output:
+                    self._discard_output = False
+                    self._held = None
+                    self._pending.clear()
+                    buf.clear()
+                    skipping = False
+                if not self.line.plugged:
+                    buf.clear()
+                    skipping = False
+                    self._pump_bus()  # frames still flow on the bus; the adapter drops them
+                    if self._replug_at is not None and time.monotonic() >= self._replug_at:
+                        self.replug()
+                    elif self.stop_event.wait(0.01):
+                        break
+                    continue
+                timeout = POLL_S
+                held = self._held
+                if held is not None:
+                    timeout = min(POLL_S, max(0.0, held[1] - time.monotonic()))
+                data = self.line.read(timeout)
+                for byte in data:
+                    if byte in TERMINATORS:
+                        if not skipping:
+                            self._reply(self._handle(bytes(buf)))
+                        buf.clear()
+                        skipping = False
+                    elif not skipping:
+                        buf.append(byte)
+                        if len(buf) > MAX_LINE:
+                            self._reply(BELL)
+                            buf.clear()
+                            skipping = True
+                self._pump_bus()
+                self._flush()
+        finally:
+            self.stop_event.set()
+
+    # --- pty output -------------------------------------------------------------------
+    def _reply(self, data: bytes) -> None:
+        self._pending += data
+        self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        if not self.line.plugged:
+            self._pending.clear()
+            return
+        # Only this thread writes the line; bytes kept for later are not lost, so do not let
+        # PtyLine count them as dropped.
+        dropped = self.line.dropped_bytes
+        written = self.line.write(bytes(self._pending))
+        self.line.dropped_bytes = dropped
+        del self._pending[:written]
+
+    # --- virtual bus -> pty -----------------------------------------------------------
+    def _pump_bus(self) -> None:
+        """Forward every received frame whose last bit has passed; hold the next one."""
+        now = time.monotonic()
+        while True:
+            if self._held is not None:
+                msg, done = self._held
+                self._held = None
+            else:
+                msg = self.bus.recv(0)
+                if msg is None:
+                    return
+                if msg.is_error_frame or msg.is_fd:
+                    self.frames_dropped += 1
+                    continue
+                arrival = msg.timestamp - self._wall_minus_mono
+                start = max(self._bus_time, arrival)
+                done = start + frame_bits(msg.dlc, msg.is_extended_id,
+                                          msg.is_remote_frame) / self._bus_rate()
+                self._bus_time = done
+            if self.pace and done > now:
+                self._held = (msg, done)
+                return
+            self._deliver(msg, done)
+
+    def _bus_rate(self) -> int:
+        return self.bus_bitrate or self.bitrate or 500_000
+
+    def _accepts(self, msg: can.Message) -> bool:
+        code, mask = self.acceptance_code, self.acceptance_mask
+        if mask == 0xFFFFFFFF:
+            return True
+        rtr = int(msg.is_remote_frame)
+        if msg.is_extended_id:
+            word = (msg.arbitration_id << 3) | (rtr << 2)
+            dont_care = mask | 0x3
+        else:
+            data = bytes(msg.data) if not msg.is_remote_frame else b""
+            word = (msg.arbitration_id << 21) | (rtr << 20)
+            dont_care = mask | 0x000F0000  # ACR1 low nibble is unused for standard frames
+            if len(data) >= 1:
+                word |= data[0] << 8
+            else:
+                dont_care |= 0xFF00
+            if len(data) >= 2:
+                word |= data[1]
+            else:
+                dont_care |= 0xFF
+        return ((word ^ code) & ~dont_care & 0xFFFFFFFF) == 0
+
+    def _deliver(self, msg: can.Message, done: float) -> None:
+        with self._lock:
+            ok = (self.mode != "closed" and self.line.plugged and not self.is_bus_off
+                  and not self.bitrate_mismatch and self._accepts(msg))
+            stamps = self.timestamps
+        if not ok:
+            self.frames_dropped += 1
+            return
+        dlc = min(msg.dlc, 8)
+        if msg.is_extended_id:
+            text = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{dlc}"
+        else:
+            text = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{dlc}"
+        if not msg.is_remote_frame:
+            text += bytes(msg.data[:dlc]).hex().upper()
+        if stamps:
+            text += f"{int((done - self._t0) * 1000) % TIMESTAMP_WRAP_MS:04X}"
+        frame = text.encode("ascii") + CR
+        if len(self._pending) + len(frame) > self.fifo_bytes:
+            self._overrun_flag = True
+            self.overruns += 1
+            self.frames_dropped += 1
+            return
+        self._pending += frame
+        self.frames_to_client += 1
+
+    # --- pty -> commands --------------------------------------------------------------
+    def _handle(self, raw: bytes) -> bytes:
+        self.commands.append(raw)
+        if not raw:
+            return CR  # python-can sends an empty line for "no FD data rate"
+        try:
+            line = raw.decode("ascii")
+        except UnicodeDecodeError:
+            return BELL
+        cmd, arg = line[0], line[1:]
+        with self._lock:
+            closed = self.mode == "closed"
+            if cmd == "S":
+                if not closed or len(arg) != 1 or not arg.isdigit() or int(arg) not in BITRATES:
+                    return BELL
+                self.bitrate = BITRATES[int(arg)]
+                return CR
+            if cmd == "s":
+                if not closed or len(arg) != 4 or not _hex(arg):
+                    return BELL
+                self.bitrate = btr_bitrate(int(arg[:2], 16), int(arg[2:], 16))
+                return CR
+            if cmd in "OL":
+                if not closed or arg or self.bitrate is None:
+                    return BELL
+                self.mode = "open" if cmd == "O" else "listen"
+                return CR
+            if cmd == "C":
+                if arg:
+                    return BELL
+                self.mode = "closed"
+                return CR
+            if cmd in "tTrR":
+                return self._transmit(cmd, arg)
+            if cmd == "F":
+                if closed or arg:
+                    return BELL
+                flags = self.status_flags()
+                self._overrun_flag = False
+                return f"F{flags:02X}".encode("ascii") + CR
+            if cmd in "VvN" and not arg:
+                return {"V": self.VERSION, "v": self.DETAIL, "N": self.SERIAL}[cmd] + CR
+            if cmd == "Z":
+                if not closed or arg not in ("0", "1"):
+                    return BELL
+                self.timestamps = arg == "1"
+                return CR
+            if cmd in "Mm":
+                if not closed or len(arg) != 8 or not _hex(arg):
+                    return BELL
+                if cmd == "M":
+                    self.acceptance_code = int(arg, 16)
+                else:
+                    self.acceptance_mask = int(arg, 16)
+                return CR
+        return BELL
+
+    def _transmit(self, cmd: str, arg: str) -> bytes:
+        extended = cmd in "TR"
+        remote = cmd in "rR"
+        id_len = 8 if extended else 3
+        if len(arg) < id_len + 1 or not _hex(arg[:id_len]) or not arg[id_len].isdigit():
+            return BELL
+        can_id = int(arg[:id_len], 16)
+        dlc = int(arg[id_len])
+        payload = arg[id_len + 1:]
+        if can_id > (0x1FFFFFFF if extended else 0x7FF) or dlc > 8:
+            return BELL
+        if remote:
+            if payload:
+                return BELL
+            data = b""
+        else:
+            if len(payload) != 2 * dlc or (payload and not _hex(payload)):
+                return BELL
+            data = bytes.fromhex(payload)
+        if self.mode != "open" or self.is_bus_off:
+            return BELL
+        ack = b"Z\r" if extended else b"z\r"
+        if self.bitrate_mismatch:
+            self.transmits_dropped += 1
+            return ack
+        self.bus.send(can.Message(arbitration_id=can_id, is_extended_id=extended,
+                                  is_remote_frame=remote, dlc=dlc, data=data))
+        self.frames_from_client += 1
+        return ack
