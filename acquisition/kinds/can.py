@@ -2,9 +2,10 @@
 counter, or an absolute Gray or binary code with single- and multi-turn bits).
 
 Streams: ``joint_state`` (``sensor_msgs/msg/JointState``: one joint, position [rad]
-continuous over turns, velocity [rad/s]) and ``status`` (``percept_msgs/msg/EncoderStatus``:
-raw and continuous counts, jumps, wraps). Encoders that name the same ``interface`` and
-``channel`` share one bus and one session.
+continuous over turns, velocity [rad/s]) for every frame, and ``status``
+(``percept_msgs/msg/EncoderStatus``: raw and continuous counts, jumps, wraps) at most 10 times
+a second and whenever the status or the jump count changes. Encoders that name the same
+``interface`` and ``channel`` share one bus and one session.
 
 Twins: with ``interface = "slcan"`` the daemon (and ``percept sim``) starts a USB-CAN adapter
 twin on a pseudo-terminal (:mod:`sims.slcan_adapter`) and the encoder nodes behind it on the
@@ -91,9 +92,15 @@ def counts_per_rev(device: DeviceConfig) -> int:
     return 4 * q["lines_per_rev"] if q["code"] == "quadrature" else 1 << q["single_turn_bits"]
 
 
+STATUS_PERIOD_NS = 100_000_000
+
+
 class CanEncoderKind:
     name = "can_encoder"
     keys = RAW_KEYS
+
+    def __init__(self) -> None:
+        self._last_status: dict[str, tuple[int, tuple[Any, int]]] = {}
 
     def codec(self, device: DeviceConfig) -> RawEncoderCodec:
         q = device.params
@@ -178,8 +185,15 @@ class CanEncoderKind:
             header=header, joint=value.joint, status=int(value.status), raw=value.raw,
             counts=value.counts, counts_per_rev=value.counts_per_rev, jumps=value.jumps,
             wraps=value.wraps, emergency_code=value.emergency_code)
-        return [Publication("joint_state", messages.JOINT_STATE, joint_state, stamp),
-                Publication("status", messages.ENCODER_STATUS, status, stamp)]
+        out = [Publication("joint_state", messages.JOINT_STATE, joint_state, stamp)]
+        # the status at most 10 times a second, and whenever it changes
+        key = device.name
+        previous = self._last_status.get(key)
+        if (previous is None or value.stamp_mono_ns - previous[0] >= STATUS_PERIOD_NS
+                or previous[1] != (value.status, value.jumps)):
+            self._last_status[key] = (value.stamp_mono_ns, (value.status, value.jumps))
+            out.append(Publication("status", messages.ENCODER_STATUS, status, stamp))
+        return out
 
     def status_fields(self, device: DeviceConfig, value: EncoderReading) -> dict[str, Any]:
         return {"position_rad": round(value.position_rad, 5), "encoder_status":
