@@ -16,6 +16,8 @@ from acquisition.config import DeviceConfig
 from acquisition.registry import DeviceKind
 from drivers.session import ChannelStats
 
+OUTAGE_S = 0.5   # a gap this long is an outage, not a late batch
+
 OPENING, CONFIGURING, STREAMING, STALE, BACKOFF, STOPPED = (
     "OPENING", "CONFIGURING", "STREAMING", "STALE", "BACKOFF", "STOPPED")
 
@@ -73,6 +75,7 @@ class DeviceRuntime:
         self.rate = RateMeter()
         self.published = 0
         self.missed = 0
+        self._missed_floor = 0       # misses of an outage are never paid back
         self.reconnects = 0          # times the device streamed again after a loss
         self.ever_streamed = False
         self.streamed_since_open = False
@@ -103,11 +106,17 @@ class DeviceRuntime:
             # Missed = readings the device's period says should have come and did not,
             # across stalls and reconnects too (the gap is measured from the last reading
             # ever received, not from the last reopen).
+            # A transport that batches (USB frames, a stalled host) delivers late frames then
+            # early ones: an early arrival (under half a period) pays back one counted miss.
             previous = self._last_receive_ns
             if previous is not None and self.period_s > 0:
                 gap = (receive_ns - previous) / 1e9
                 if gap > 1.5 * self.period_s:
                     self.missed += max(0, round(gap / self.period_s) - 1)
+                    if gap > OUTAGE_S:
+                        self._missed_floor = self.missed   # an outage: those are gone
+                elif gap < 0.5 * self.period_s and self.missed > self._missed_floor:
+                    self.missed -= 1
             self._last_receive_ns = receive_ns
             self.last_measurement_ns = receive_ns
             self.last_value = value

@@ -31,18 +31,20 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
 import canopen
 
-from drivers.can.bus import CanSettings
+from drivers.can.bus import CanSettings, open_bus
 from drivers.can.position import Unwrapper
 from drivers.can.reading import EncoderReading, EncoderStatus
-from drivers.errors import DeviceNotFound, DeviceTimeout, DriverError, ProtocolError, TransportError
+from drivers.errors import DeviceTimeout, DriverError, ProtocolError, TransportError
 from drivers.session import ChannelStats, Measurement
 
 POSITION, SPEED = 0x6004, 0x6030
+GENERIC_EDS = str(Path(__file__).with_name("cia406.eds"))   # a CiA 406 multi-turn encoder
 
 
 @dataclass
@@ -96,18 +98,14 @@ class CanopenEncoderSession:
 
     # --- life cycle ---------------------------------------------------------------------------
     def open(self) -> None:
-        network = canopen.Network()
-        kwargs: dict[str, Any] = {"interface": self.settings.interface,
-                                  "channel": self.settings.channel}
-        if self.settings.interface == "slcan":
-            kwargs.update(bitrate=self.settings.bitrate,
-                          sleep_after_open=self.settings.sleep_after_open_s)
+        network = canopen.Network(open_bus(self.settings))   # DeviceNotFound, TransportError
+        network.NOTIFIER_CYCLE = 0.05     # so that close() returns promptly
         try:
-            network.connect(**kwargs)
+            network.connect()
         except (can.CanError, OSError, ValueError) as exc:
-            text = f"{self.settings.interface} {self.settings.channel}: {exc}"
-            raise (DeviceNotFound(text) if isinstance(exc, FileNotFoundError)
-                   else TransportError(text)) from exc
+            network.bus.shutdown()
+            raise TransportError(f"{self.settings.interface} {self.settings.channel}: "
+                                 f"{exc}") from exc
         self.network = network
         try:
             for encoder in self.encoders:
@@ -156,16 +154,16 @@ class CanopenEncoderSession:
         node = network.add_node(encoder.node_id, encoder.eds_path)
         node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
         node_id = encoder.node_id
+        booted = threading.Event()
         network.subscribe(0x700 + node_id, lambda cob, data, ts, e=encoder: self._heartbeat(
-            e, data))
+            e, data, booted))
         network.subscribe(0x080 + node_id, lambda cob, data, ts, e=encoder: self._emergency(
             e, data))
+        # canopen's wait_for_bootup() misses a boot-up that comes before it waits: listen first
         node.nmt.send_command(0x82)                  # reset communication
-        try:
-            node.nmt.wait_for_bootup(self.boot_timeout_s)
-        except canopen.nmt.NmtError as exc:
+        if not booted.wait(self.boot_timeout_s):
             raise DeviceTimeout(f"node {node_id}: no boot-up within {self.boot_timeout_s} s "
-                                "after a reset (not powered? wrong node id or bit rate?)") from exc
+                                "after a reset (not powered? wrong node id or bit rate?)")
         encoder.stats.extra["boot_ups"] += 1
         encoder.emergency_code = 0
         operating = (1 if encoder.counter_clockwise else 0) | 0b100   # scaling on
@@ -212,8 +210,10 @@ class CanopenEncoderSession:
                 network.send_message(0x080, b"")
 
     # --- callbacks (python-can's notifier thread) -------------------------------------------
-    def _heartbeat(self, encoder: CanopenEncoder, data: bytes) -> None:
+    def _heartbeat(self, encoder: CanopenEncoder, data: bytes, booted: threading.Event) -> None:
         encoder.last_heartbeat_ns = time.monotonic_ns()
+        if data[:1] == b"\x00":
+            booted.set()
 
     def _emergency(self, encoder: CanopenEncoder, data: bytes) -> None:
         if len(data) >= 2:
