@@ -31,6 +31,7 @@ KINDS: dict[str, str] = {
     "psd": "acquisition.kinds.psd:PSD",
     "ir_ranger": "acquisition.kinds.psd:IR_RANGER",
     "can_encoder": "acquisition.kinds.can:CAN_ENCODER",
+    "canopen_encoder": "acquisition.kinds.can:CANOPEN_ENCODER",
 }
 
 

@@ -68,6 +68,18 @@ class CanBusTwin:
                                           seed=seed, drop_rate=drop_rate,
                                           boundary_rate=boundary_rate, scale_error=scale_error)
 
+    def add_canopen_node(self, name: str, node_id: int, wheel: str, invert: bool,
+                         eds_path: str | None = None, seed: int = 0) -> None:
+        from sims.canopen_encoder_twin import EDS_PATH, CanopenEncoderTwin
+
+        shaft = self.wheels.shaft(wheel)
+
+        def turned(mono_ns: int) -> float:
+            return -shaft(mono_ns) if invert else shaft(mono_ns)
+
+        self.nodes[name] = CanopenEncoderTwin(self.channel, node_id, turned,
+                                              eds_path or EDS_PATH, seed=seed)
+
     def start(self) -> None:
         if self.adapter is not None:
             self.adapter.start()
@@ -89,7 +101,7 @@ class CanBusTwin:
 
     def silence(self, seconds: float) -> None:
         for node in self.nodes.values():
-            node.silence(seconds)
+            _silence(node, seconds)
 
     def _require_adapter(self) -> Any:
         if self.adapter is None:
@@ -100,11 +112,21 @@ class CanBusTwin:
         request = request or {}
         node_name = request.get("node")
         nodes = [self.nodes[node_name]] if node_name else list(self.nodes.values())
-        if name == "bus_off":
+        if name == "reset":
+            for node in nodes:
+                node.reset()
+        elif name == "heartbeat_loss":
+            for node in nodes:
+                node.heartbeat_loss(float(request.get("seconds", 1.0)))
+        elif name == "emergency":
+            for node in nodes:
+                node.emergency(int(request.get("code", 0x7300)), int(request.get("register",
+                                                                                  1)))
+        elif name == "bus_off":
             self._require_adapter().bus_off(request.get("seconds"))
         elif name == "drop":
             for node in nodes:
-                node.drop_rate = float(request.get("rate", 1.0))
+                node.drop_rate = float(request.get("rate", 1.0))   # raw and CANopen nodes
         elif name == "boundary":
             for node in nodes:
                 node.boundary_rate = float(request.get("rate", 1.0))
@@ -113,6 +135,14 @@ class CanBusTwin:
                 node.skip(int(request.get("count", 1)))
         elif name == "silence":
             for node in nodes:
-                node.silence(float(request.get("seconds", 1.0)))
+                _silence(node, float(request.get("seconds", 1.0)))
         else:
             raise ValueError(f"fault {name!r} does not apply to a CAN bus twin")
+
+
+def _silence(node: Any, seconds: float) -> None:
+    """A raw node stops sending; a CANopen node drops off the bus (no heartbeat either)."""
+    if hasattr(node, "silence"):
+        node.silence(seconds)
+    else:
+        node.heartbeat_loss(seconds)

@@ -1,5 +1,6 @@
 """Glue for the CAN encoders: ``kind = "can_encoder"`` (a raw-frame node: X4 quadrature
-counter, or an absolute Gray or binary code with single- and multi-turn bits).
+counter, or an absolute Gray or binary code with single- and multi-turn bits) and
+``kind = "canopen_encoder"`` (a CiA 406 absolute encoder, through the ``canopen`` package).
 
 Streams: ``joint_state`` (``sensor_msgs/msg/JointState``: one joint, position [rad]
 continuous over turns, velocity [rad/s]) for every frame, and ``status``
@@ -81,9 +82,42 @@ RAW_KEYS = (
 )
 
 
+CANOPEN_KEYS = (
+    *BUS_KEYS,
+    Key("node_id", (int,), schema.REQUIRED, "CANopen node id", schema.in_range(1, 127)),
+    Key("eds", (str,), "", "the encoder's EDS file (default: a generic CiA 406 multi-turn "
+        "encoder)"),
+    Key("steps_per_rev", (int,), 8192, "6001 measuring units per revolution",
+        schema.in_range(1, 1 << 24)),
+    Key("total_range", (int,), 0x2000000, "6002 total measuring range (the position wraps "
+        "here)", schema.in_range(2, 1 << 32)),
+    Key("direction", (str,), "cw", "6000 bit 0: position increasing cw or ccw",
+        schema.one_of("cw", "ccw")),
+    Key("preset", (int,), -1, "6003 preset written at start-up (-1: none)",
+        schema.in_range(-1, (1 << 32) - 1)),
+    Key("transmission", (str,), "cyclic",
+        "cyclic (TPDO1 on its timer) or sync (TPDO2 on every SYNC, which the driver sends)",
+        schema.one_of("cyclic", "sync")),
+    Key("period_s", (float,), 0.01, "TPDO or SYNC period [s]", schema.in_range(0.001, 10.0)),
+    Key("heartbeat_ms", (int,), 100, "1017 producer heartbeat; three missed: node lost",
+        schema.in_range(0, 65535)),
+    Key("boot_timeout_s", (float,), 2.0, "wait for the boot-up after a reset",
+        schema.in_range(0.1, 60.0)),
+    Key("joint", (str,), "", "JointState name (default: the device name)"),
+    Key("invert", (bool,), False, "count the other way (a wheel mounted mirrored)"),
+    Key("max_rev_per_s", (float,), 20.0,
+        "fastest plausible shaft speed [rev/s]: a bigger change between PDOs is a read error",
+        schema.positive),
+    Key("latency_s", (float,), 0.0003, "cyclic PDOs: wire time + adapter delay [s]",
+        schema.in_range(0.0, 0.1)),
+    Key("wheel", (str,), "left", "twin only: the robot wheel the shaft is (left or right)",
+        schema.one_of("left", "right")),
+)
+
+
 def bus_link(device: DeviceConfig) -> str:
     q = device.params
-    channel = q["channel"] or ("twin-can" if device.twin else device.name)
+    channel = q["channel"] or (f"twin-{device.kind}" if device.twin else device.name)
     return f"{q['interface']}:{channel}"
 
 
@@ -223,4 +257,84 @@ def _array(*values: float) -> Any:
     return np.array(values, dtype=np.float64)
 
 
+class CanopenEncoderKind(CanEncoderKind):
+    """``kind = "canopen_encoder"``: a CiA 406 absolute encoder, through ``canopen``."""
+
+    name = "canopen_encoder"
+    keys = CANOPEN_KEYS
+
+    def validate(self, config: Config, devices: Sequence[DeviceConfig]) -> None:
+        nodes: dict[tuple[str, int], str] = {}
+        for device in devices:
+            q = device.params
+            if not device.twin and not q["channel"]:
+                raise ConfigError(config.path, "missing required key (no twin = true)",
+                                  device=device.name, key="channel")
+            if q["interface"] == "socketcan" and device.twin:
+                raise ConfigError(config.path, "twins serve slcan or virtual",
+                                  device=device.name, key="interface")
+            if q["eds"] and not os.path.isfile(q["eds"]):
+                raise ConfigError(config.path, f"no EDS file {q['eds']}", device=device.name,
+                                  key="eds")
+            if q["preset"] >= q["total_range"]:
+                raise ConfigError(config.path, "must be below total_range",
+                                  device=device.name, key="preset")
+            key = (bus_link(device), q["node_id"])
+            if key in nodes:
+                raise ConfigError(config.path, f"node {q['node_id']} is already "
+                                  f"{nodes[key]!r} on this bus", device=device.name,
+                                  key="node_id")
+            nodes[key] = device.name
+        links = {bus_link(d) for d in devices}
+        for other in config.devices:
+            if other.kind != self.name and "interface" in other.params and \
+                    bus_link(other) in links:
+                raise ConfigError(config.path, "one kind of encoder per bus: the bus is "
+                                  f"used by {self.name} devices", device=other.name,
+                                  key="channel")
+        periods = {(bus_link(d), d.params["transmission"], d.params["period_s"])
+                   for d in devices if d.params["transmission"] == "sync"}
+        if len({(link, t) for link, t, _ in periods}) != len(periods):
+            raise ConfigError(config.path, "nodes on one bus share one SYNC period",
+                              device=devices[-1].name, key="period_s")
+
+    def _encoder(self, device: DeviceConfig) -> Any:
+        from drivers.can.canopen_session import GENERIC_EDS, CanopenEncoder
+
+        q = device.params
+        max_step = min(q["total_range"] // 2 - 1,
+                       max(2, math.ceil(q["max_rev_per_s"] * q["steps_per_rev"] * 2
+                                        * q["period_s"])))
+        return CanopenEncoder(
+            device.name, q["joint"] or device.name, q["node_id"], q["eds"] or GENERIC_EDS,
+            q["steps_per_rev"], q["total_range"], q["direction"] == "ccw",
+            None if q["preset"] < 0 else q["preset"], q["transmission"], q["period_s"],
+            q["heartbeat_ms"], max_step, q["latency_s"], q["invert"])
+
+    def build_session(self, devices: Sequence[DeviceConfig], port: str,
+                      ctx: SessionContext) -> Any:
+        from drivers.can.canopen_session import CanopenEncoderSession
+
+        q = devices[0].params
+        settings = CanSettings(q["interface"], port or q["channel"], q["bitrate"])
+        return CanopenEncoderSession(settings, [self._encoder(d) for d in devices],
+                                     stop=ctx.stop,
+                                     boot_timeout_s=max(d.params["boot_timeout_s"]
+                                                        for d in devices))
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.can_twins import CanBusTwin
+
+        q = devices[0].params
+        link = port or os.path.join(ctx.link_dir, "can-" + "-".join(d.name for d in devices))
+        bus = CanBusTwin(q["interface"], link, q["bitrate"], ctx.world, ctx.clock.start_mono_ns)
+        for index, device in enumerate(devices):
+            p = device.params
+            bus.add_canopen_node(device.name, p["node_id"], p["wheel"], p["invert"],
+                                 p["eds"] or None, seed=ctx.seed * 31 + index)
+        return TwinHandle(tuple(d.name for d in devices), bus.port, bus)
+
+
 CAN_ENCODER = CanEncoderKind()
+CANOPEN_ENCODER = CanopenEncoderKind()
