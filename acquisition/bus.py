@@ -100,8 +100,10 @@ class StreamPublisher:
             congestion_control=zenoh.CongestionControl.DROP, priority=priority, express=express)
 
     def publish(self, message: Any, stamp_wall_ns: int) -> int:
-        """Serialise and put one message; returns its sequence number."""
-        payload = messages.serialize(message, self.msgtype)
+        """Serialise and put one message (``bytes``: already CDR, see :mod:`acquisition.fast_cdr`);
+        returns its sequence number."""
+        payload = message if isinstance(message, bytes) else messages.serialize(message,
+                                                                                 self.msgtype)
         self.seq += 1
         try:
             self._publisher.put(payload,

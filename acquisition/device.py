@@ -17,6 +17,7 @@ from acquisition.registry import DeviceKind
 from drivers.session import ChannelStats
 
 OUTAGE_S = 0.5   # a gap this long is an outage, not a late batch
+FAST_STREAM_S = 0.005
 
 OPENING, CONFIGURING, STREAMING, STALE, BACKOFF, STOPPED = (
     "OPENING", "CONFIGURING", "STREAMING", "STALE", "BACKOFF", "STOPPED")
@@ -62,8 +63,11 @@ class DeviceRuntime:
         self.to_wall_ns = to_wall_ns
         self.period_s = kind.period_s(config, link_size)
         self.stale_timeout_s = config.stale_timeout_s or max(0.5, 5 * self.period_s)
+        # Streams faster than 200 Hz let Zenoh batch (not express): ~8 us less a message, for
+        # well under a millisecond of added latency at those rates.
+        express = self.period_s >= FAST_STREAM_S
         self.publishers = {} if session is None else {
-            stream: StreamPublisher(session, f"{self.key}/{stream}", msgtype)
+            stream: StreamPublisher(session, f"{self.key}/{stream}", msgtype, express=express)
             for stream, msgtype in kind.streams(config).items()}
         self.diagnostics = None if session is None else StreamPublisher(
             session, f"{self.key}/diagnostics", messages.DIAGNOSTIC_ARRAY,

@@ -22,7 +22,7 @@ import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from acquisition import messages, schema
+from acquisition import fast_cdr, messages, schema
 from acquisition.config import Config, DeviceConfig
 from acquisition.errors import ConfigError
 from acquisition.registry import Publication, SessionContext, TwinContext, TwinHandle
@@ -211,14 +211,9 @@ class CanEncoderKind:
     def to_publications(self, device: DeviceConfig, value: EncoderReading,
                         to_wall_ns: Callable[[int], int]) -> list[Publication]:
         stamp = to_wall_ns(value.stamp_mono_ns)
-        header = messages.header(stamp, device.frame_id)
-        joint_state = messages.TYPESTORE.types[messages.JOINT_STATE](
-            header=header, name=[value.joint], position=_array(value.position_rad),
-            velocity=_array(value.velocity_rad_s), effort=_array())
-        status = messages.TYPESTORE.types[messages.ENCODER_STATUS](
-            header=header, joint=value.joint, status=int(value.status), raw=value.raw,
-            counts=value.counts, counts_per_rev=value.counts_per_rev, jumps=value.jumps,
-            wraps=value.wraps, emergency_code=value.emergency_code)
+        # the 1 kHz stream: CDR written directly (byte for byte what rosbags writes)
+        joint_state = fast_cdr.joint_state(stamp, device.frame_id, (value.joint,),
+                                           (value.position_rad,), (value.velocity_rad_s,))
         out = [Publication("joint_state", messages.JOINT_STATE, joint_state, stamp)]
         # the status at most 10 times a second, and whenever it changes
         key = device.name
@@ -226,6 +221,11 @@ class CanEncoderKind:
         if (previous is None or value.stamp_mono_ns - previous[0] >= STATUS_PERIOD_NS
                 or previous[1] != (value.status, value.jumps)):
             self._last_status[key] = (value.stamp_mono_ns, (value.status, value.jumps))
+            status = messages.TYPESTORE.types[messages.ENCODER_STATUS](
+                header=messages.header(stamp, device.frame_id), joint=value.joint,
+                status=int(value.status), raw=value.raw, counts=value.counts,
+                counts_per_rev=value.counts_per_rev, jumps=value.jumps, wraps=value.wraps,
+                emergency_code=value.emergency_code)
             out.append(Publication("status", messages.ENCODER_STATUS, status, stamp))
         return out
 
@@ -249,12 +249,6 @@ class CanEncoderKind:
                              boundary_rate=p["twin_boundary_rate"],
                              scale_error=p["twin_scale_error"])
         return TwinHandle(tuple(d.name for d in devices), bus.port, bus)
-
-
-def _array(*values: float) -> Any:
-    import numpy as np
-
-    return np.array(values, dtype=np.float64)
 
 
 class CanopenEncoderKind(CanEncoderKind):
