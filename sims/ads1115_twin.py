@@ -119,13 +119,12 @@ register_i2c_handler(SCHEME, _open_published)
 
 
 def wait_until_ns(deadline_ns: int) -> None:
-    """Block until CLOCK_MONOTONIC reaches ``deadline_ns``: sleep the bulk, spin the rest
-    (``time.sleep`` overshoots by ~50-100 us, more than a byte at 100 kHz)."""
+    """Block until CLOCK_MONOTONIC reaches ``deadline_ns``, sleeping (never spinning: the
+    twins run inside the daemon's process, and a spin holds the GIL every other device
+    needs). A sleep overshoots by 50-100 us, as a kernel driver's transfer does too."""
     remaining = deadline_ns - time.monotonic_ns()
-    if remaining > 1_000_000:
-        time.sleep((remaining - 500_000) / 1e9)
-    while time.monotonic_ns() < deadline_ns:
-        pass
+    if remaining > 0:
+        time.sleep(remaining / 1e9)
 
 
 def _check_byte(value: int, what: str) -> int:

@@ -111,12 +111,12 @@ class EmulatedMcp3008:
 
 
 def _wait_until_ns(deadline_ns: int) -> None:
-    """Block until CLOCK_MONOTONIC reaches ``deadline_ns``: sleep the bulk, spin the rest."""
+    """Block until CLOCK_MONOTONIC reaches ``deadline_ns``, sleeping (never spinning: the
+    twins run inside the daemon's process, and a spin holds the GIL every other device
+    needs). A sleep overshoots by 50-100 us, as a kernel driver's transfer does too."""
     remaining = deadline_ns - time.monotonic_ns()
-    if remaining > 1_000_000:
-        time.sleep((remaining - 500_000) / 1e9)
-    while time.monotonic_ns() < deadline_ns:
-        pass
+    if remaining > 0:
+        time.sleep(remaining / 1e9)
 
 
 class _Port:

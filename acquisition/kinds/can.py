@@ -90,7 +90,7 @@ CANOPEN_KEYS = (
     Key("steps_per_rev", (int,), 8192, "6001 measuring units per revolution",
         schema.in_range(1, 1 << 24)),
     Key("total_range", (int,), 0x2000000, "6002 total measuring range (the position wraps "
-        "here)", schema.in_range(2, 1 << 32)),
+        "here)", schema.in_range(4, (1 << 32) - 1)),
     Key("direction", (str,), "cw", "6000 bit 0: position increasing cw or ccw",
         schema.one_of("cw", "ccw")),
     Key("preset", (int,), -1, "6003 preset written at start-up (-1: none)",
@@ -196,7 +196,8 @@ class CanEncoderKind:
         max_step = min(codec.modulus // 2 - 1,
                        max(2, math.ceil(q["max_rev_per_s"] * per_rev * 2 * q["period_s"])))
         return RawEncoder(device.name, q["joint"] or device.name, self.layout(device), codec,
-                          per_rev, max_step, q["invert"], q["latency_s"])
+                          per_rev, max_step, q["invert"], q["latency_s"],
+                          period_s=q["period_s"])
 
     def build_session(self, devices: Sequence[DeviceConfig], port: str,
                       ctx: SessionContext) -> RawEncoderSession:

@@ -5,7 +5,8 @@ Start-up of each node, over the bus the config names:
 1. NMT reset communication, wait for the boot-up message (``boot_timeout_s``);
 2. configure over SDO what the config asks: operating parameters 6000 (bit 0 code sequence:
    counter-clockwise increasing; bit 2 scaling), measuring units per revolution 6001, total
-   measuring range 6002, a preset 6003 (when given), the heartbeat 1017, and either TPDO1
+   measuring range 6002, a preset 6003 (when given; once per daemon run, so re-initialising
+   after a loss does not re-zero the position), the heartbeat 1017, and either TPDO1
    cyclic (1800:02 = 254, 1800:05 = 6200 = the period in ms) or TPDO2 on every SYNC
    (1801:02 = 1), with the session producing SYNC at the period;
 3. read the TPDO mappings back from the node, and start it (NMT start).
@@ -24,6 +25,7 @@ SDO aborts are reported with their CiA 301 names (``canopen`` gives them).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import queue
@@ -70,6 +72,9 @@ class CanopenEncoder:
         extra={"jumps": 0, "wraps": 0, "emergency_code": 0, "boot_ups": 0}))
     last_heartbeat_ns: int = 0
     emergency_code: int = 0
+    preset_written: bool = False
+    last_stamp_ns: int = 0
+    syncs: collections.deque[int] = field(default_factory=lambda: collections.deque(maxlen=16))
     _last: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
@@ -93,11 +98,15 @@ class CanopenEncoderSession:
         self._queue: queue.Queue[Measurement] = queue.Queue()
         self._sync_thread: threading.Thread | None = None
         self._sync_stop = threading.Event()
-        self._sync_ns = 0
         self.progress = lambda: None   # the supervisor's heartbeat during a long start-up
 
     # --- life cycle ---------------------------------------------------------------------------
     def open(self) -> None:
+        # readings of the last connection are stale now
+        while not self._queue.empty():
+            self._queue.get_nowait()
+        for encoder in self.encoders:
+            encoder.syncs.clear()
         network = canopen.Network(open_bus(self.settings))   # DeviceNotFound, TransportError
         network.NOTIFIER_CYCLE = 0.05     # so that close() returns promptly
         try:
@@ -171,8 +180,10 @@ class CanopenEncoderSession:
         self._sdo(node, encoder, 0x6000, 0, operating, 2)
         self._sdo(node, encoder, 0x6001, 0, encoder.steps_per_rev, 4)
         self._sdo(node, encoder, 0x6002, 0, encoder.total_range, 4)
-        if encoder.preset is not None:
+        if encoder.preset is not None and not encoder.preset_written:
+            # once per daemon run: re-initialising after a loss must not re-zero the encoder
             self._sdo(node, encoder, 0x6003, 0, encoder.preset, 4)
+            encoder.preset_written = True
         self._sdo(node, encoder, 0x1017, 0, encoder.heartbeat_ms, 2)
         if encoder.transmission == "sync":
             self._sdo(node, encoder, 0x1800, 5, 0, 2)        # no cyclic TPDO1
@@ -205,7 +216,10 @@ class CanopenEncoderSession:
             network = self.network
             if network is None:
                 return
-            self._sync_ns = time.monotonic_ns()
+            sent = time.monotonic_ns()
+            for encoder in self.encoders:
+                if encoder.transmission == "sync":
+                    encoder.syncs.append(sent)
             with contextlib.suppress(can.CanError, OSError):
                 network.send_message(0x080, b"")
 
@@ -229,8 +243,17 @@ class CanopenEncoderSession:
                 speed = int(variable.raw)
         if raw is None:
             return
-        stamp = (self._sync_ns if encoder.transmission == "sync" and self._sync_ns
-                 else receive - int(encoder.latency_s * 1e9))
+        stamp = receive - int(encoder.latency_s * 1e9)
+        if encoder.transmission == "sync":
+            # the SYNC this PDO answers: the oldest one not answered yet; SYNCs older than
+            # 1.5 periods had their PDO lost and are skipped
+            stale = receive - int(1.5 * encoder.period_s * 1e9)
+            while encoder.syncs and (encoder.syncs[0] < stale):
+                encoder.syncs.popleft()
+            if encoder.syncs and encoder.syncs[0] <= receive:
+                stamp = encoder.syncs.popleft()
+        stamp = max(stamp, encoder.last_stamp_ns + 1)     # never backwards
+        encoder.last_stamp_ns = stamp
         counts = encoder.unwrapper.feed(raw)
         status = EncoderStatus.EMERGENCY if encoder.emergency_code else EncoderStatus.OK
         if counts is None:

@@ -46,6 +46,19 @@ class Unwrapper:
         self._last: int | None = None
         self._rejected_in_a_row = 0
 
+    def resync(self, raw: int) -> int:
+        """Take ``raw`` as the position, the short way round from the last one, whatever the
+        jump (the shaft really moved: frames were lost, the node restarted); the jump check
+        applies again from the next frame."""
+        limit, self.max_step = self.max_step, None
+        try:
+            total = self.feed(raw)
+        finally:
+            self.max_step = limit
+            self._rejected_in_a_row = 0
+        assert total is not None
+        return total
+
     def feed(self, raw: int) -> int | None:
         """The continuous count after ``raw``, or None if the frame was rejected as a jump."""
         raw %= self.modulus

@@ -5,8 +5,9 @@ Every encoder on the bus has its own CAN id; the session reads frames, picks the
 code: :class:`~drivers.can.raw_frame.RawEncoderCodec`) and unwraps it into a continuous
 count. A change larger than the shaft can turn between two frames (``max_step`` counts) is a
 read error, not a wrap: the frame is rejected and counted, the position held; after three
-rejected frames in a row the new position is taken (the shaft moved while frames were lost)
-and the resync counted. Velocity is the
+rejected frames in a row that agree with each other the new position is taken (the shaft
+moved while frames were lost) and the resync counted. Velocity is taken over at least half a
+frame period (frames read in one batch carry no timing); stamps never go backwards. Velocity is the
 count difference over the stamp difference of the last two accepted frames.
 
 Stamp: receive time minus ``latency_s`` (the frame's wire time plus the adapter's delay).
@@ -47,8 +48,11 @@ class RawEncoder:
     unwrapper: Unwrapper = field(init=False)
     stats: ChannelStats = field(default_factory=lambda: ChannelStats(
         extra={"jumps": 0, "wraps": 0}))
-    _last: tuple[int, int] | None = None   # (counts, stamp ns) of the last accepted frame
-    rejected_run: int = 0                   # consecutive frames rejected as jumps
+    period_s: float = 0.01
+    _last: tuple[int, int] | None = None   # (counts, stamp ns) the velocity is taken from
+    rejected: list[int] = field(default_factory=list)   # raw values rejected in a row
+    last_stamp_ns: int = 0
+    velocity: float = 0.0
 
     def __post_init__(self) -> None:
         self.unwrapper = Unwrapper(self.codec.modulus, self.max_step)
@@ -75,6 +79,8 @@ class RawEncoderSession:
             # a reconnect starts a fresh count: the frames missed in between are unknown
             encoder.unwrapper.reset()
             encoder._last = None
+            encoder.rejected.clear()
+            encoder.velocity = 0.0
 
     def close(self) -> None:
         if self.bus is not None:
@@ -107,6 +113,17 @@ class RawEncoderSession:
                 raise TransportError(f"CAN receive failed: {exc}") from exc
         return out
 
+    @staticmethod
+    def _agree(encoder: RawEncoder) -> bool:
+        """Consecutive rejected values within ``max_step`` of each other (modulo the range)."""
+        modulus = encoder.codec.modulus
+        values = encoder.rejected
+        for a, b in zip(values, values[1:], strict=False):
+            d = (b - a) % modulus
+            if min(d, modulus - d) > encoder.max_step:
+                return False
+        return True
+
     def _decode(self, message: can.Message, receive_ns: int) -> Measurement | None:
         encoder = self.encoders.get(message.arbitration_id)
         if encoder is None or message.is_remote_frame or message.is_error_frame:
@@ -119,19 +136,20 @@ class RawEncoderSession:
         raw = encoder.codec.decode(field_value)
         counts = encoder.unwrapper.feed(raw)
         if counts is None:
-            encoder.rejected_run += 1
-            if encoder.rejected_run >= RESYNC_AFTER:
-                # the jump persists: the shaft really is elsewhere (after silence, a restart):
-                # take the new reading, modulo the range, and count it
-                limit, encoder.unwrapper.max_step = encoder.unwrapper.max_step, None
-                counts = encoder.unwrapper.feed(raw)
-                encoder.unwrapper.max_step = limit
+            encoder.rejected.append(raw)
+            del encoder.rejected[:-RESYNC_AFTER]
+            if len(encoder.rejected) == RESYNC_AFTER and self._agree(encoder):
+                # the rejected frames agree with each other: the shaft really is elsewhere
+                # (frames were lost, the node restarted): take the new position, count it
+                counts = encoder.unwrapper.resync(raw)
                 encoder.stats.extra["resyncs"] = encoder.stats.extra.get("resyncs", 0) + 1
-                encoder.rejected_run = 0
+                encoder.rejected.clear()
                 encoder._last = None
         else:
-            encoder.rejected_run = 0
-        stamp = receive_ns - int(encoder.latency_s * 1e9)
+            encoder.rejected.clear()
+        # frames read in one batch share a receive time: keep each encoder's stamps rising
+        stamp = max(receive_ns - int(encoder.latency_s * 1e9), encoder.last_stamp_ns + 1)
+        encoder.last_stamp_ns = stamp
         status = EncoderStatus.OK
         if counts is None:
             encoder.stats.bad_frames += 1
@@ -140,14 +158,18 @@ class RawEncoderSession:
         else:
             encoder.stats.frames += 1
         sign = -1.0 if encoder.invert else 1.0
-        velocity = 0.0
-        if status is EncoderStatus.OK and encoder._last is not None:
-            dt = (stamp - encoder._last[1]) / 1e9
-            if dt > 0:
-                velocity = sign * (counts - encoder._last[0]) * math.tau / (
-                    encoder.counts_per_rev * dt)
+        velocity = encoder.velocity
         if status is EncoderStatus.OK:
-            encoder._last = (counts, stamp)
+            if encoder._last is None:
+                encoder._last = (counts, stamp)
+            else:
+                # over at least half a period: frames of one batch carry no timing
+                dt = (stamp - encoder._last[1]) / 1e9
+                if dt >= encoder.period_s / 2:
+                    velocity = sign * (counts - encoder._last[0]) * math.tau / (
+                        encoder.counts_per_rev * dt)
+                    encoder._last = (counts, stamp)
+        encoder.velocity = velocity
         return Measurement(encoder.name, EncoderReading(
             joint=encoder.joint, position_rad=sign * counts * math.tau / encoder.counts_per_rev,
             velocity_rad_s=velocity, raw=raw, counts=counts,

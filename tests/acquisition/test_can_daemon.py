@@ -90,25 +90,94 @@ def test_wheel_encoders_agree_with_the_world(tmp_path, running):
     assert last.counts_per_rev == 4096 and last.status == 0 and last.raw == last.counts % 65536
 
 
-def test_quadrature_counter_unwraps_across_16_bits(tmp_path, running):
-    # 64 lines: 256 counts a revolution, so the 16-bit counter wraps every 256 turns; the
-    # twin's shaft starts at 0 and the robot drives: start the counter near the top instead
-    cfg = config(tmp_path, {**LEFT, "lines_per_rev": 64})
-    daemon, client = running(cfg)
-    node = daemon.twins.by_device["left"].twin.nodes["left"]
-    node.disc.offset = 65536 - 300        # the counter is about to wrap
-    device = daemon.devices["left"]
-    wait_for(lambda: device.snapshot().get("wraps", 0) >= 1, 20, "a wrap of the counter")
-    # moving the counter under a running driver is a jump: rejected, then resynchronised
-    assert device.snapshot()["frames_bad"] <= 3
-    published = device.published
-    wait_for(lambda: device.published >= published + 20, 10, "readings after the wrap")
-    value = device.last_value
-    # continuous across the wrap: the count still matches the register, modulo its range
-    assert value.status == 0 and value.counts % 65536 == value.raw
-    later = device.published
-    wait_for(lambda: device.published >= later + 10, 10, "more readings")
-    assert 0 < device.last_value.counts - value.counts < 2000   # forward, no jump
+def _session(tmp_path, **params):
+    from acquisition.registry import SessionContext, get_kind
+
+    device = config(tmp_path, {**LEFT, "interface": "virtual", "channel": f"s{free_port()}",
+                               "twin": False, **params}).devices[0]
+    kind = get_kind("can_encoder")
+    session = kind.build_session([device], "", SessionContext(lambda n: (lambda: 20.0),
+                                                              threading.Event()))
+    return device, kind, session
+
+
+def _send_and_read(session, node, layout, values, batch=1):
+    import can
+
+    readings = []
+    for start in range(0, len(values), batch):
+        for value in values[start:start + batch]:
+            node.send(can.Message(arbitration_id=0x181, is_extended_id=False,
+                                  data=layout.insert(value)))
+        expected = min(start + batch, len(values))
+        tries = 0
+        while len(readings) < expected and tries < 50:
+            readings += [m.value for m in session.poll()]
+            tries += 1
+    return readings
+
+
+def test_quadrature_counter_unwraps_across_16_bits(tmp_path):
+    import can
+
+    device, kind, session = _session(tmp_path)
+    node = can.Bus(interface="virtual", channel=device.params["channel"])
+    try:
+        session.open()
+        values = [(65500 + 7 * i) % 65536 for i in range(30)]   # through 65535 -> 0
+        readings = _send_and_read(session, node, kind.layout(device), values)
+        counts = [r.counts for r in readings]
+        assert counts == [65500 + 7 * i for i in range(30)]     # continuous, past 65536
+        assert readings[-1].wraps == 1 and readings[-1].raw < 200
+        down = _send_and_read(session, node, kind.layout(device),
+                              [(values[-1] - 9 * i) % 65536 for i in range(1, 30)])
+        assert down[-1].counts == counts[-1] - 9 * 29 and down[-1].wraps == 2   # and back
+    finally:
+        session.close()
+        node.shutdown()
+
+
+def test_frames_read_in_one_batch_keep_velocity_and_rising_stamps(tmp_path):
+    import can
+
+    # frames every 1 ms, read four at a time (one receive time a batch, 4 ms apart)
+    device, kind, session = _session(tmp_path, period_s=0.001)
+    layout = kind.layout(device)
+    readings = []
+    for i in range(40):
+        receive = 1_000_000_000 + (i // 4) * 4_000_000
+        message = can.Message(arbitration_id=0x181, is_extended_id=False,
+                              data=layout.insert(40 * i))
+        readings.append(session._decode(message, receive).value)
+    stamps = [r.stamp_mono_ns for r in readings]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    # 40 counts a millisecond of 4096 a turn: 61.4 rad/s, taken over whole batches
+    expected = 40 * 1000 * 2 * 3.141592653589793 / 4096
+    assert all(r.velocity_rad_s == pytest.approx(expected, rel=0.01) for r in readings[4:])
+
+
+def test_resync_only_when_the_rejected_frames_agree(tmp_path):
+    import can
+
+    device, kind, session = _session(tmp_path)
+    node = can.Bus(interface="virtual", channel=device.params["channel"])
+    layout = kind.layout(device)
+    try:
+        session.open()
+        base = _send_and_read(session, node, layout, [1000, 1010, 1020])
+        assert base[-1].counts == 1020
+        # three wild reads that disagree with each other: all rejected, position held
+        wild = _send_and_read(session, node, layout, [30000, 9000, 50000])
+        assert all(r.status == 1 and r.counts == 1020 for r in wild)
+        # then the shaft really is elsewhere: three agreeing reads resynchronise
+        moved = _send_and_read(session, node, layout, [20000, 20010, 20020, 20030])
+        assert [r.status for r in moved] == [1, 1, 0, 0] and moved[-1].counts == 20030
+        # and the jump check is back in force at once
+        glitch = _send_and_read(session, node, layout, [20030 + 3000])
+        assert glitch[0].status == 1
+    finally:
+        session.close()
+        node.shutdown()
 
 
 @pytest.mark.parametrize("code", ["binary", "gray"])

@@ -59,6 +59,9 @@ def test_start_up_and_positions_that_agree_with_the_wheel(tmp_path, running, tra
     assert 80 < left.snapshot()["rate_hz"] < 120
     node = daemon.twins.by_device["left"].twin.nodes["left"]
     assert node.state == "OPERATIONAL" and node.bootups >= 2   # power-on, then our reset
+    if transmission == "sync":
+        # stamped with the SYNC each PDO answers: less than a period before it arrived
+        assert 0 <= value.receive_mono_ns - value.stamp_mono_ns < 0.01e9
 
 
 def test_heartbeat_loss_is_reported_and_the_node_reinitialised(tmp_path, running):
@@ -105,3 +108,16 @@ def test_two_nodes_with_one_id_are_refused(tmp_path):
     with pytest.raises(ConfigError) as caught:
         config(tmp_path, NODE, {**NODE, "name": "right"})
     assert caught.value.key == "node_id"
+
+
+def test_the_preset_is_not_written_again_when_a_node_is_reinitialised(tmp_path, running):
+    daemon = running(config(tmp_path, {**NODE, "preset": 0}))
+    device = daemon.devices["left"]
+    wait_for(lambda: device.published >= 30, 15, "streaming")
+    before = device.last_value.raw
+    assert before < 8192 * 3           # preset to 0 at the start, a few turns since
+    daemon.twins.by_device["left"].twin.nodes["left"].heartbeat_loss(1.0)
+    wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 15, "back")
+    published = device.published
+    wait_for(lambda: device.published >= published + 10, 5, "readings after")
+    assert device.last_value.raw > before   # the wheel kept its count: not re-zeroed

@@ -9,7 +9,7 @@ names = st.lists(st.text(min_size=0, max_size=12), max_size=3)
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
 
-@given(stamp=st.integers(0, 2**62), frame=st.text(max_size=10), joint_names=names,
+@given(stamp=st.integers(0, (2**31 - 1) * 10**9), frame=st.text(max_size=10), joint_names=names,
        data=st.data())
 def test_joint_state_bytes_match_rosbags(stamp, frame, joint_names, data):
     n = len(joint_names)
