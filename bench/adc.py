@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 
-from bench.common import ROOT, cpu_seconds, free_port, percept, stop
+from bench.common import ROOT, free_port, measure_daemon, percept, stop
 from drivers.adc.ads1115 import Ads1115Adc
 from drivers.adc.iio import IioAdc, ScanLayout, parse_scan_type
 from drivers.adc.mcp3008 import Mcp3008Adc
@@ -175,21 +175,6 @@ def _daemon_config(path: str, root: str | None, pulsed: bool = True) -> None:
         f.write("".join(lines))
 
 
-def _measure(config: str, window_s: float = 15.0) -> tuple[float, dict]:
-    daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
-    try:
-        time.sleep(3.0)
-        start_cpu, start = cpu_seconds(daemon.pid), time.monotonic()
-        time.sleep(window_s)
-        used = (cpu_seconds(daemon.pid) - start_cpu) / (time.monotonic() - start)
-        status = percept("status", "--config", config, "--json", stdout=subprocess.PIPE)
-        out, _ = status.communicate(timeout=20)
-        snapshot = json.loads(out) if status.returncode == 0 else {"devices": []}
-    finally:
-        stop(daemon)
-    return used, snapshot
-
-
 def _static_tree(root: str) -> None:
     """An mcp3008 IIO tree of plain files with fixed codes: a converter that answers at once
     (as polled SPI does), so the daemon's own cost shows without a twin's hand-off."""
@@ -227,14 +212,14 @@ def daemon_cpu(tmp: str) -> dict:
         _daemon_config(busy, root)
         _daemon_config(steady, root, pulsed=False)
         _daemon_config(idle, None)
-        idle_cpu, _ = _measure(idle)
-        busy_cpu, snapshot = _measure(busy)
-        steady_cpu, _ = _measure(steady)
+        idle_cpu, _ = measure_daemon(idle)
+        busy_cpu, snapshot = measure_daemon(busy)
+        steady_cpu, _ = measure_daemon(steady)
     finally:
         stop(sim)
     _static_tree(f"{tmp}/static")
     _daemon_config(f"{tmp}/static.toml", f"{tmp}/static")
-    static_cpu, static_snapshot = _measure(f"{tmp}/static.toml")
+    static_cpu, static_snapshot = measure_daemon(f"{tmp}/static.toml")
     return {"idle": idle_cpu, "busy": busy_cpu, "steady": steady_cpu, "static": static_cpu,
             "devices": snapshot["devices"], "static_devices": static_snapshot["devices"]}
 

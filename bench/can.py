@@ -21,7 +21,7 @@ import can
 
 from acquisition.config import parse
 from acquisition.registry import SessionContext, get_kind
-from bench.common import cpu_seconds, free_port, percept, stop
+from bench.common import free_port, measure_daemon, percept, stop
 from drivers.can.gray import gray_encode
 
 SATURATED_FPS = 8000
@@ -88,19 +88,8 @@ def daemon_cpu(tmp: str, window_s: float = 15.0) -> dict:
             with open(path, "w") as f:
                 f.write(f'[bus]\nprefix = "canbench"\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n'
                         + devices)
-            daemon = percept("run", "--config", path, stderr=subprocess.DEVNULL)
-            try:
-                time.sleep(3.0)
-                start_cpu, start = cpu_seconds(daemon.pid), time.monotonic()
-                time.sleep(window_s)
-                results[label] = (cpu_seconds(daemon.pid) - start_cpu) / (
-                    time.monotonic() - start)
-                status = percept("status", "--config", path, "--json", stdout=subprocess.PIPE)
-                out, _ = status.communicate(timeout=20)
-                results[label + "_devices"] = (json.loads(out)["devices"]
-                                               if status.returncode == 0 else [])
-            finally:
-                stop(daemon)
+            results[label], snapshot = measure_daemon(path, window_s)
+            results[label + "_devices"] = snapshot["devices"]
     finally:
         stop(sim)
     return results

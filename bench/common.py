@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -55,3 +56,21 @@ def wait_for_path(path: str, timeout: float = 20.0) -> None:
         if time.monotonic() > deadline:
             raise TimeoutError(path)
         time.sleep(0.05)
+
+
+def measure_daemon(config: str, window_s: float = 15.0, warmup_s: float = 3.0
+                   ) -> tuple[float, dict]:
+    """CPU share of one core of `percept run --config config` over ``window_s`` after a
+    warm-up, and its status snapshot at the end (``{"devices": []}`` if none answered)."""
+    daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(warmup_s)
+        start_cpu, start = cpu_seconds(daemon.pid), time.monotonic()
+        time.sleep(window_s)
+        used = (cpu_seconds(daemon.pid) - start_cpu) / (time.monotonic() - start)
+        status = percept("status", "--config", config, "--json", stdout=subprocess.PIPE)
+        out, _ = status.communicate(timeout=20)
+        snapshot = json.loads(out) if status.returncode == 0 else {"devices": []}
+    finally:
+        stop(daemon)
+    return used, snapshot

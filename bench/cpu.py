@@ -9,10 +9,9 @@ from __future__ import annotations
 import json
 import subprocess
 import tempfile
-import time
 
 from acquisition.config import load_default
-from bench.common import cpu_seconds, free_port, percept, stop
+from bench.common import free_port, measure_daemon, percept, stop
 
 WINDOW_S = 20.0
 WARMUP_S = 3.0
@@ -33,18 +32,7 @@ def daemon_config(path: str, endpoint: str, ports: dict[str, dict]) -> None:
 
 
 def measure(config: str) -> tuple[float, dict]:
-    daemon = percept("run", "--config", config, stderr=subprocess.DEVNULL)
-    try:
-        time.sleep(WARMUP_S)
-        start_cpu, start = cpu_seconds(daemon.pid), time.monotonic()
-        time.sleep(WINDOW_S)
-        used = (cpu_seconds(daemon.pid) - start_cpu) / (time.monotonic() - start)
-        status = percept("status", "--config", config, "--json", stdout=subprocess.PIPE)
-        out, _ = status.communicate(timeout=20)
-        snapshot = json.loads(out) if status.returncode == 0 else {"devices": []}
-    finally:
-        stop(daemon)
-    return used, snapshot
+    return measure_daemon(config, WINDOW_S, WARMUP_S)
 
 
 def run() -> dict:

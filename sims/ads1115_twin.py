@@ -52,8 +52,8 @@ from typing import Protocol
 
 from drivers.adc import ads1115 as codec
 from drivers.adc.i2c import register_i2c_handler
-from drivers.errors import DeviceNotFound
 from sims.analog import AnalogInputs
+from sims.published import Published, PublishedOwner
 
 SCHEME = "sim-i2c"
 BLOCK_MAX = 32           # I2C_SMBUS_BLOCK_MAX, as smbus2 enforces
@@ -95,24 +95,16 @@ class _Adapter:
         self.transactions = 0
 
 
-_published: dict[str, FakeSMBus] = {}
-_published_lock = threading.Lock()
+_published: Published[FakeSMBus] = Published(SCHEME, "I2C bus")
 
 
 def _open_published(name: str) -> FakeSMBus:
-    with _published_lock:
-        bus = _published.get(name)
-        names = sorted(_published)
-    if bus is None:
-        raise DeviceNotFound(f"no simulated I2C bus {SCHEME}://{name} "
-                             f"(published: {', '.join(names) or 'none'})")
-    return bus.client()
+    return _published.owner(name).client()
 
 
 def published_buses() -> tuple[str, ...]:
     """Names currently served under ``sim-i2c://`` (tests check it is empty afterwards)."""
-    with _published_lock:
-        return tuple(sorted(_published))
+    return _published.names()
 
 
 register_i2c_handler(SCHEME, _open_published)
@@ -133,7 +125,7 @@ def _check_byte(value: int, what: str) -> int:
     return value
 
 
-class FakeSMBus:
+class FakeSMBus(PublishedOwner):
     """An smbus2-compatible bus hosting emulated devices; thread safe.
 
     The object you build owns the bus: faults (:meth:`nack`, :meth:`detach`) and
@@ -145,6 +137,8 @@ class FakeSMBus:
     with its pointer write is 48 bits: 480 us at 100 kHz). ``nack_errno``: what an address
     nobody acknowledges raises (EREMOTEIO as i2c-bcm2835, or ENXIO).
     """
+
+    _published = _published
 
     def __init__(self, nack_errno: int = errno.EREMOTEIO, clock_hz: int = 100_000, *,
                  _adapter: _Adapter | None = None) -> None:
@@ -189,23 +183,6 @@ class FakeSMBus:
         """Another handle on this bus (what a driver opening ``sim-i2c://name`` gets)."""
         return FakeSMBus(_adapter=self._adapter)
 
-    def publish(self, name: str) -> str:
-        """Serve this bus as ``sim-i2c://name`` until :meth:`close`; returns the URL."""
-        if not self._owner:
-            raise RuntimeError("only the bus's owner can publish it")
-        with _published_lock:
-            if name in _published:
-                raise ValueError(f"{SCHEME}://{name} is already published")
-            _published[name] = self
-        self._published_as.add(name)
-        return f"{SCHEME}://{name}"
-
-    def unpublish(self) -> None:
-        """Stop serving every name this bus was published under."""
-        names, self._published_as = self._published_as, set()
-        with _published_lock:
-            for name in names:
-                _published.pop(name, None)
 
     def close(self) -> None:
         if self._closed:

@@ -39,8 +39,8 @@ from collections.abc import Callable
 
 from drivers.adc import mcp3008 as codec
 from drivers.adc.spi import register_spi_handler
-from drivers.errors import DeviceNotFound
 from sims.analog import AnalogInputs
+from sims.published import Published, PublishedOwner
 
 SCHEME = "sim-spi"
 CORRUPT_BITS = 6
@@ -129,31 +129,23 @@ class _Port:
         self.transactions = 0
 
 
-_published: dict[str, FakeSpiDev] = {}
-_published_lock = threading.Lock()
+_published: Published[FakeSpiDev] = Published(SCHEME, "SPI device")
 
 
 def _open_published(name: str) -> FakeSpiDev:
-    with _published_lock:
-        owner = _published.get(name)
-        names = sorted(_published)
-    if owner is None:
-        raise DeviceNotFound(f"no simulated SPI device {SCHEME}://{name} "
-                             f"(published: {', '.join(names) or 'none'})")
-    device = owner.client()
+    device = _published.owner(name).client()
     device.open(0, 0)
     return device
 
 
 def published_devices() -> tuple[str, ...]:
-    with _published_lock:
-        return tuple(sorted(_published))
+    return _published.names()
 
 
 register_spi_handler(SCHEME, _open_published)
 
 
-class FakeSpiDev:
+class FakeSpiDev(PublishedOwner):
     """A spidev-compatible ``SpiDev`` wired to one emulated chip (or to nothing).
 
     As with spidev, :meth:`open` comes first. The object you build owns the device node:
@@ -164,6 +156,8 @@ class FakeSpiDev:
     and return when the transfer would have ended on the wire: 8 clocks per byte at the
     clock in force (no inter-byte gaps, no kernel latency modelled).
     """
+
+    _published = _published
 
     def __init__(self, chip: EmulatedMcp3008 | None = None, *,
                  _port: _Port | None = None) -> None:
@@ -273,20 +267,3 @@ class FakeSpiDev:
         """Another (unopened) handle on the same chip."""
         return FakeSpiDev(_port=self._port)
 
-    def publish(self, name: str) -> str:
-        """Serve this device as ``sim-spi://name`` until :meth:`close`; returns the URL."""
-        if not self._owner:
-            raise RuntimeError("only the device's owner can publish it")
-        with _published_lock:
-            if name in _published:
-                raise ValueError(f"{SCHEME}://{name} is already published")
-            _published[name] = self
-        self._published_as.add(name)
-        return f"{SCHEME}://{name}"
-
-    def unpublish(self) -> None:
-        """Stop serving every name this device was published under."""
-        names, self._published_as = self._published_as, set()
-        with _published_lock:
-            for name in names:
-                _published.pop(name, None)

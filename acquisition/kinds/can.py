@@ -121,6 +121,26 @@ def bus_link(device: DeviceConfig) -> str:
     return f"{q['interface']}:{channel}"
 
 
+def check_bus(config: Config, device: DeviceConfig) -> None:
+    """The bus keys every encoder kind needs."""
+    q = device.params
+    if not device.twin and not q["channel"]:
+        raise ConfigError(config.path, "missing required key (no twin = true)",
+                          device=device.name, key="channel")
+    if q["interface"] == "socketcan" and device.twin:
+        raise ConfigError(config.path, "twins serve slcan (an adapter on a pty) or virtual",
+                          device=device.name, key="interface")
+
+
+def check_one_kind_per_bus(config: Config, kind: str, devices: Sequence[DeviceConfig]) -> None:
+    """One session per bus: a bus of ``kind`` devices carries no other kind of encoder."""
+    links = {bus_link(d) for d in devices}
+    for other in config.devices:
+        if other.kind != kind and "interface" in other.params and bus_link(other) in links:
+            raise ConfigError(config.path, "one kind of encoder per bus: the bus is used by "
+                              f"{kind} devices", device=other.name, key="channel")
+
+
 def counts_per_rev(device: DeviceConfig) -> int:
     q = device.params
     return 4 * q["lines_per_rev"] if q["code"] == "quadrature" else 1 << q["single_turn_bits"]
@@ -153,10 +173,7 @@ class CanEncoderKind:
             def refuse(key: str, message: str, device: DeviceConfig = device) -> None:
                 raise ConfigError(config.path, message, device=device.name, key=key)
 
-            if not device.twin and not q["channel"]:
-                refuse("channel", "missing required key (no twin = true)")
-            if q["interface"] == "socketcan" and device.twin:
-                refuse("interface", "twins serve slcan (an adapter on a pty) or virtual")
+            check_bus(config, device)
             try:
                 self.layout(device)
                 codec = self.codec(device)
@@ -169,12 +186,7 @@ class CanEncoderKind:
                 refuse("can_id", f"id {q['can_id']:#x} is already used on this bus by "
                        f"{ids[key]!r}")
             ids[key] = device.name
-        for other in config.devices:
-            if other.kind != self.name and "interface" in other.params and any(
-                    bus_link(other) == bus_link(d) for d in devices):
-                raise ConfigError(config.path, "one kind of encoder per bus: the bus is "
-                                  f"used by {self.name} devices", device=other.name,
-                                  key="channel")
+        check_one_kind_per_bus(config, self.name, devices)
 
     def link_id(self, device: DeviceConfig) -> str:
         return bus_link(device)
@@ -236,20 +248,23 @@ class CanEncoderKind:
 
     def build_twin(self, devices: Sequence[DeviceConfig], port: str,
                    ctx: TwinContext) -> TwinHandle:
+        """The bus (an adapter twin for slcan) and one node twin per device on it."""
         from sims.can_twins import CanBusTwin
 
         q = devices[0].params
         link = port or os.path.join(ctx.link_dir, "can-" + "-".join(d.name for d in devices))
         bus = CanBusTwin(q["interface"], link, q["bitrate"], ctx.world, ctx.clock.start_mono_ns)
         for index, device in enumerate(devices):
-            p = device.params
-            bus.add_raw_node(device.name, self.layout(device), p["code"], p["lines_per_rev"],
-                             p["counter_bits"], p["single_turn_bits"], p["multi_turn_bits"],
-                             p["wheel"], p["invert"], p["period_s"],
-                             seed=ctx.seed * 31 + index, drop_rate=p["twin_drop_rate"],
-                             boundary_rate=p["twin_boundary_rate"],
-                             scale_error=p["twin_scale_error"])
+            self._add_twin_node(bus, device, ctx.seed * 31 + index)
         return TwinHandle(tuple(d.name for d in devices), bus.port, bus)
+
+    def _add_twin_node(self, bus: Any, device: DeviceConfig, seed: int) -> None:
+        p = device.params
+        bus.add_raw_node(device.name, self.layout(device), p["code"], p["lines_per_rev"],
+                         p["counter_bits"], p["single_turn_bits"], p["multi_turn_bits"],
+                         p["wheel"], p["invert"], p["period_s"], seed=seed,
+                         drop_rate=p["twin_drop_rate"], boundary_rate=p["twin_boundary_rate"],
+                         scale_error=p["twin_scale_error"])
 
 
 class CanopenEncoderKind(CanEncoderKind):
@@ -262,12 +277,7 @@ class CanopenEncoderKind(CanEncoderKind):
         nodes: dict[tuple[str, int], str] = {}
         for device in devices:
             q = device.params
-            if not device.twin and not q["channel"]:
-                raise ConfigError(config.path, "missing required key (no twin = true)",
-                                  device=device.name, key="channel")
-            if q["interface"] == "socketcan" and device.twin:
-                raise ConfigError(config.path, "twins serve slcan or virtual",
-                                  device=device.name, key="interface")
+            check_bus(config, device)
             if q["eds"] and not os.path.isfile(q["eds"]):
                 raise ConfigError(config.path, f"no EDS file {q['eds']}", device=device.name,
                                   key="eds")
@@ -280,13 +290,7 @@ class CanopenEncoderKind(CanEncoderKind):
                                   f"{nodes[key]!r} on this bus", device=device.name,
                                   key="node_id")
             nodes[key] = device.name
-        links = {bus_link(d) for d in devices}
-        for other in config.devices:
-            if other.kind != self.name and "interface" in other.params and \
-                    bus_link(other) in links:
-                raise ConfigError(config.path, "one kind of encoder per bus: the bus is "
-                                  f"used by {self.name} devices", device=other.name,
-                                  key="channel")
+        check_one_kind_per_bus(config, self.name, devices)
         periods = {(bus_link(d), d.params["transmission"], d.params["period_s"])
                    for d in devices if d.params["transmission"] == "sync"}
         if len({(link, t) for link, t, _ in periods}) != len(periods):
@@ -317,18 +321,10 @@ class CanopenEncoderKind(CanEncoderKind):
                                      boot_timeout_s=max(d.params["boot_timeout_s"]
                                                         for d in devices))
 
-    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
-                   ctx: TwinContext) -> TwinHandle:
-        from sims.can_twins import CanBusTwin
-
-        q = devices[0].params
-        link = port or os.path.join(ctx.link_dir, "can-" + "-".join(d.name for d in devices))
-        bus = CanBusTwin(q["interface"], link, q["bitrate"], ctx.world, ctx.clock.start_mono_ns)
-        for index, device in enumerate(devices):
-            p = device.params
-            bus.add_canopen_node(device.name, p["node_id"], p["wheel"], p["invert"],
-                                 p["eds"] or None, seed=ctx.seed * 31 + index)
-        return TwinHandle(tuple(d.name for d in devices), bus.port, bus)
+    def _add_twin_node(self, bus: Any, device: DeviceConfig, seed: int) -> None:
+        p = device.params
+        bus.add_canopen_node(device.name, p["node_id"], p["wheel"], p["invert"],
+                             p["eds"] or None, seed=seed)
 
 
 CAN_ENCODER = CanEncoderKind()

@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import errno
 import os
-import threading
 from collections.abc import Callable
 from typing import Protocol
 
+from drivers.adc.urls import UrlHandlers
 from drivers.errors import DeviceNotFound, TransportError
 
 
@@ -48,8 +48,7 @@ class I2CBus(Protocol):
 I2CHandler = Callable[[str], I2CBus]
 """Opens the bus named by the part of a URL after ``scheme://``."""
 
-_handlers: dict[str, I2CHandler] = {}
-_handlers_lock = threading.Lock()
+_handlers: UrlHandlers[I2CBus] = UrlHandlers("I2C bus")
 
 # What an errno from an I2C transfer means (Documentation/i2c/fault-codes.rst; the Raspberry
 # Pi's i2c-bcm2835 reports a NACK as EREMOTEIO, adapters following the convention as ENXIO).
@@ -59,13 +58,11 @@ _GONE_ERRNOS = (errno.ENODEV, errno.ENOENT)
 
 def register_i2c_handler(scheme: str, factory: I2CHandler) -> None:
     """Serve ``scheme://name`` specs with ``factory(name)`` (replaces an earlier handler)."""
-    with _handlers_lock:
-        _handlers[scheme] = factory
+    _handlers.register(scheme, factory)
 
 
 def unregister_i2c_handler(scheme: str) -> None:
-    with _handlers_lock:
-        _handlers.pop(scheme, None)
+    _handlers.unregister(scheme)
 
 
 def bus_label(spec: str) -> str:
@@ -97,14 +94,7 @@ def describe_errno(exc: OSError) -> str:
 def open_i2c_bus(spec: str) -> I2CBus:
     """Open the bus ``spec`` names (see the module docstring)."""
     if "://" in spec:
-        scheme, _, name = spec.partition("://")
-        with _handlers_lock:
-            handler = _handlers.get(scheme)
-            known = sorted(_handlers)
-        if handler is None:
-            schemes = ", ".join(f"{s}://" for s in known) or "none registered"
-            raise DeviceNotFound(f"no I2C bus handler for {spec!r} (known: {schemes})")
-        return handler(name)
+        return _handlers.open(spec)
     if spec.isdigit():
         target: int | str = int(spec)
     elif spec.startswith("/"):

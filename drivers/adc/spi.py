@@ -12,10 +12,10 @@ after the last, the MOSI bytes go out MSB first and as many MISO bytes come back
 from __future__ import annotations
 
 import re
-import threading
 from collections.abc import Callable
 from typing import Protocol
 
+from drivers.adc.urls import UrlHandlers
 from drivers.errors import DeviceNotFound, TransportError
 
 SPEC_RE = re.compile(r"^(?:/dev/spidev)?(\d+)\.(\d+)$")
@@ -38,19 +38,16 @@ class SpiDevice(Protocol):
 SpiHandler = Callable[[str], SpiDevice]
 """Returns an *opened* device for the part of a URL after ``scheme://``."""
 
-_handlers: dict[str, SpiHandler] = {}
-_handlers_lock = threading.Lock()
+_handlers: UrlHandlers[SpiDevice] = UrlHandlers("SPI device")
 
 
 def register_spi_handler(scheme: str, factory: SpiHandler) -> None:
     """Serve ``scheme://name`` specs with ``factory(name)`` (replaces an earlier handler)."""
-    with _handlers_lock:
-        _handlers[scheme] = factory
+    _handlers.register(scheme, factory)
 
 
 def unregister_spi_handler(scheme: str) -> None:
-    with _handlers_lock:
-        _handlers.pop(scheme, None)
+    _handlers.unregister(scheme)
 
 
 def device_label(spec: str) -> str:
@@ -65,7 +62,7 @@ def open_spi_device(spec: str, speed_hz: int, mode: int = 0) -> SpiDevice:
         raise ValueError(f"SPI mode must be 0..3, got {mode}")
     if speed_hz <= 0:
         raise ValueError(f"SPI clock must be positive, got {speed_hz} Hz")
-    device = _open_url(spec) if "://" in spec else _open_spidev(spec)
+    device = _handlers.open(spec) if "://" in spec else _open_spidev(spec)
     try:
         device.max_speed_hz = speed_hz
         device.mode = mode
@@ -74,17 +71,6 @@ def open_spi_device(spec: str, speed_hz: int, mode: int = 0) -> SpiDevice:
         device.close()
         raise TransportError(f"cannot configure {device_label(spec)}: {exc}") from exc
     return device
-
-
-def _open_url(spec: str) -> SpiDevice:
-    scheme, _, name = spec.partition("://")
-    with _handlers_lock:
-        handler = _handlers.get(scheme)
-        known = sorted(_handlers)
-    if handler is None:
-        schemes = ", ".join(f"{s}://" for s in known) or "none registered"
-        raise DeviceNotFound(f"no SPI device handler for {spec!r} (known: {schemes})")
-    return handler(name)
 
 
 def _open_spidev(spec: str) -> SpiDevice:

@@ -110,6 +110,7 @@ class SharpCurve:
         self._log_d = [math.log(d) for d, _ in points]
         self._log_v_desc = [math.log(v) for _, v in points]      # falling
         self._log_v_asc = self._log_v_desc[::-1]
+        self._log_d_desc = self._log_d[::-1]
 
     @staticmethod
     def _interp(x: float, xs: list[float], ys: list[float]) -> float:
@@ -122,8 +123,7 @@ class SharpCurve:
         return math.exp(self._interp(math.log(distance_m), self._log_d, self._log_v_desc))
 
     def distance(self, volts: float) -> float:
-        log_d_asc = self._log_d[::-1]
-        return math.exp(self._interp(math.log(volts), self._log_v_asc, log_d_asc))
+        return math.exp(self._interp(math.log(volts), self._log_v_asc, self._log_d_desc))
 
 
 def model_voltage(model: SharpModel, curve: SharpCurve, distance_m: float) -> float:

@@ -9,9 +9,8 @@ import threading
 import pytest
 
 from acquisition import messages
-from acquisition.bus import open_session
 from acquisition.config import ConfigError, parse
-from acquisition.daemon import Daemon
+from tests.acquisition.conftest import Collector
 from tests.conftest import free_port, wait_for
 
 LEFT = {"name": "left", "kind": "can_encoder", "interface": "virtual", "can_id": 0x181,
@@ -29,49 +28,15 @@ def config(tmp_path, *devices):
     return parse(data, str(tmp_path / "inline.toml"))
 
 
-class Collector:
-    def __init__(self, session, key, msgtype):
-        self.items: list = []
-        self.lock = threading.Lock()
-        self.msgtype = msgtype
-        self.sub = session.declare_subscriber(key, self._on)
-
-    def _on(self, sample):
-        message = messages.deserialize(bytes(sample.payload.to_bytes()), self.msgtype)
-        with self.lock:
-            self.items.append(message)
-
-    def snapshot(self):
-        with self.lock:
-            return list(self.items)
-
-
-@pytest.fixture
-def running():
-    made = []
-
-    def start(cfg):
-        daemon = Daemon(cfg)
-        daemon.start()
-        client = open_session(cfg.bus, as_tool=True, wait_s=20)
-        made.append((daemon, client))
-        return daemon, client
-
-    yield start
-    for daemon, client in made:
-        client.close()
-        daemon.shutdown()
-
-
 def truth(daemon, device, stamp_wall_ns):
     twin = daemon.twins.by_device[device].twin
     mono = stamp_wall_ns - daemon.clock.offset_ns
     return twin.wheels.revolutions(daemon.config.device(device).params["wheel"], mono) * math.tau
 
 
-def test_wheel_encoders_agree_with_the_world(tmp_path, running):
+def test_wheel_encoders_agree_with_the_world(tmp_path, daemon_and_client):
     cfg = config(tmp_path, LEFT, RIGHT)
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     prefix = cfg.bus.prefix
     joints = {n: Collector(client, f"{prefix}/can_encoder/{n}/joint_state", messages.JOINT_STATE)
               for n in ("left", "right")}
@@ -229,9 +194,9 @@ def test_code_boundary_reads_binary_jumps_are_rejected_gray_is_one_step(tmp_path
         node.shutdown()
 
 
-def test_a_skipped_count_stays_and_lost_frames_do_not_move_the_wheel(tmp_path, running):
+def test_a_skipped_count_stays_and_lost_frames_do_not_move_the_wheel(tmp_path, daemon_and_client):
     cfg = config(tmp_path, {**LEFT, "twin_drop_rate": 0.3})
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     device = daemon.devices["left"]
     wait_for(lambda: device.published >= 40, 10, "readings")
     twin = daemon.twins.by_device["left"].twin
@@ -246,9 +211,9 @@ def test_a_skipped_count_stays_and_lost_frames_do_not_move_the_wheel(tmp_path, r
     assert device.snapshot()["missed"] > 0        # the lost frames are counted as gaps
 
 
-def test_silent_node_goes_stale_and_comes_back(tmp_path, running):
+def test_silent_node_goes_stale_and_comes_back(tmp_path, daemon_and_client):
     cfg = config(tmp_path, {**LEFT, "stale_timeout_s": 0.2})
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     device = daemon.devices["left"]
     wait_for(lambda: device.state == "STREAMING", 10, "streaming")
     daemon.twins.by_device["left"].twin.fault("silence", {"seconds": 1.0})
@@ -273,11 +238,11 @@ def test_two_encoders_with_one_id_are_refused(tmp_path):
     assert caught.value.device == "right" and "already used" in str(caught.value)
 
 
-def test_encoders_over_an_slcan_adapter_survive_bus_off_and_unplug(tmp_path, running):
+def test_encoders_over_an_slcan_adapter_survive_bus_off_and_unplug(tmp_path, daemon_and_client):
     slcan = {"interface": "slcan", "reconnect_min_s": 0.05, "reconnect_max_s": 0.3,
              "stale_timeout_s": 0.3, "reopen_after_s": 0.3}
     cfg = config(tmp_path, {**LEFT, **slcan}, {**RIGHT, **slcan})
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     prefix = cfg.bus.prefix
     joints = Collector(client, f"{prefix}/can_encoder/right/joint_state", messages.JOINT_STATE)
     left = daemon.devices["left"]

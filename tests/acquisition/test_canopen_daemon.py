@@ -70,8 +70,7 @@ def test_heartbeat_loss_is_reported_and_the_node_reinitialised(tmp_path, running
     wait_for(lambda: device.published >= 20, 15, "streaming")
     node = daemon.twins.by_device["left"].twin.nodes["left"]
     node.heartbeat_loss(1.0)
-    wait_for(lambda: "stopped beating" in device.last_error or device.state != "STREAMING", 5,
-             "the loss reported")
+    wait_for(lambda: "stopped beating" in device.last_error, 5, "the loss reported")
     wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 15,
              "streaming again after re-initialising")
     assert device.snapshot()["boot_ups"] >= 2

@@ -9,10 +9,9 @@ import threading
 import pytest
 
 from acquisition import messages
-from acquisition.bus import open_session
 from acquisition.config import ConfigError, parse
-from acquisition.daemon import Daemon
 from drivers.psd.psd_session import PsdStatus
+from tests.acquisition.conftest import Collector
 from tests.conftest import free_port, wait_for
 
 PSD = {"name": "psd", "kind": "psd", "adc": "ads1115", "twin": True,
@@ -36,42 +35,6 @@ def config(tmp_path, *devices, **sim):
     return parse(data, str(tmp_path / "inline.toml"))
 
 
-class Collector:
-    """Decoded samples of one key expression, with a condition to wait on."""
-
-    def __init__(self, session, key, msgtype):
-        self.items: list = []
-        self.lock = threading.Lock()
-        self.msgtype = msgtype
-        self.sub = session.declare_subscriber(key, self._on)
-
-    def _on(self, sample):
-        message = messages.deserialize(bytes(sample.payload.to_bytes()), self.msgtype)
-        with self.lock:
-            self.items.append(message)
-
-    def snapshot(self):
-        with self.lock:
-            return list(self.items)
-
-
-@pytest.fixture
-def running(tmp_path):
-    made = []
-
-    def start(cfg):
-        daemon = Daemon(cfg)
-        daemon.start()
-        client = open_session(cfg.bus, as_tool=True, wait_s=20)
-        made.append((daemon, client))
-        return daemon, client
-
-    yield start
-    for daemon, client in made:
-        client.close()
-        daemon.shutdown()
-
-
 def true_range(daemon, device_name, stamp_wall_ns):
     """Distance along the sensor's axis in the twin's world at a published stamp."""
     from sims.world import Pose2D
@@ -84,9 +47,9 @@ def true_range(daemon, device_name, stamp_wall_ns):
     return float(daemon.twins.world.raycast(pose, [0.0], 10.0)[0])
 
 
-def test_psd_and_sharp_stream_ranges_that_match_the_world(tmp_path, running):
+def test_psd_and_sharp_stream_ranges_that_match_the_world(tmp_path, daemon_and_client):
     cfg = config(tmp_path, PSD, IR_SPI)
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     prefix = cfg.bus.prefix
     spots = Collector(client, f"{prefix}/psd/psd/spot", messages.PSD_SPOT)
     psd_ranges = Collector(client, f"{prefix}/psd/psd/range", messages.RANGE)
@@ -115,8 +78,8 @@ def test_psd_and_sharp_stream_ranges_that_match_the_world(tmp_path, running):
     assert snap["ir_spi"]["updates_seen"] + snap["ir_spi"]["updates_inferred"] >= 20
 
 
-def test_stuck_channel_is_saturated_not_a_position(tmp_path, running):
-    daemon, client = running(config(tmp_path, PSD))
+def test_stuck_channel_is_saturated_not_a_position(tmp_path, daemon_and_client):
+    daemon, client = daemon_and_client(config(tmp_path, PSD))
     spots = Collector(client, f"{daemon.config.bus.prefix}/psd/psd/spot", messages.PSD_SPOT)
     wait_for(lambda: len(spots.snapshot()) >= 5, 10, "spots")
     twin = daemon.twins.by_device["psd"].twin
@@ -132,8 +95,8 @@ def test_stuck_channel_is_saturated_not_a_position(tmp_path, running):
              "good spots again")
 
 
-def test_i2c_nack_reconnects_and_streams_again(tmp_path, running):
-    daemon, client = running(config(tmp_path, PSD))
+def test_i2c_nack_reconnects_and_streams_again(tmp_path, daemon_and_client):
+    daemon, client = daemon_and_client(config(tmp_path, PSD))
     device = daemon.devices["psd"]
     wait_for(lambda: device.published >= 10, 10, "streaming")
     daemon.twins.by_device["psd"].twin.fault("nack", {"count": 1})
@@ -143,8 +106,8 @@ def test_i2c_nack_reconnects_and_streams_again(tmp_path, running):
     assert "0x48" in device.last_error
 
 
-def test_chip_gone_backs_off_and_returns(tmp_path, running):
-    daemon, client = running(config(tmp_path, IR_SPI))
+def test_chip_gone_backs_off_and_returns(tmp_path, daemon_and_client):
+    daemon, client = daemon_and_client(config(tmp_path, IR_SPI))
     device = daemon.devices["ir_spi"]
     wait_for(lambda: device.published >= 5, 10, "streaming")
     twin = daemon.twins.by_device["ir_spi"].twin
@@ -155,8 +118,8 @@ def test_chip_gone_backs_off_and_returns(tmp_path, running):
     wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 10, "back")
 
 
-def test_unplugged_sensor_line_is_invalid_not_far(tmp_path, running):
-    daemon, client = running(config(tmp_path, IR_SPI))
+def test_unplugged_sensor_line_is_invalid_not_far(tmp_path, daemon_and_client):
+    daemon, client = daemon_and_client(config(tmp_path, IR_SPI))
     ranges = Collector(client, f"{daemon.config.bus.prefix}/ir_ranger/ir_spi/range",
                        messages.RANGE)
     wait_for(lambda: len(ranges.snapshot()) >= 3, 10, "ranges")
@@ -238,9 +201,9 @@ def test_bad_calibration_table_is_refused(tmp_path):
     assert caught.value.key == "table" and "fall strictly" in str(caught.value)
 
 
-def test_iio_backends_buffered_sharp_and_one_shot_pulsed_psd(tmp_path, running):
+def test_iio_backends_buffered_sharp_and_one_shot_pulsed_psd(tmp_path, daemon_and_client):
     cfg = config(tmp_path, IR_IIO, PSD_IIO)
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     prefix = cfg.bus.prefix
     ranges = Collector(client, f"{prefix}/ir_ranger/ir_iio/range", messages.RANGE)
     spots = Collector(client, f"{prefix}/psd/psd_iio/range", messages.RANGE)
@@ -255,8 +218,8 @@ def test_iio_backends_buffered_sharp_and_one_shot_pulsed_psd(tmp_path, running):
         assert message.range == pytest.approx(truth, rel=0.03)
 
 
-def test_iio_device_that_disappears_and_reappears(tmp_path, running):
-    daemon, client = running(config(tmp_path, IR_IIO))
+def test_iio_device_that_disappears_and_reappears(tmp_path, daemon_and_client):
+    daemon, client = daemon_and_client(config(tmp_path, IR_IIO))
     device = daemon.devices["ir_iio"]
     wait_for(lambda: device.published >= 5, 10, "streaming")
     twin = daemon.twins.by_device["ir_iio"].twin
@@ -275,13 +238,13 @@ def test_buffered_iio_needs_a_trigger(tmp_path):
     assert caught.value.key == "iio_trigger"
 
 
-def test_pulsed_scheme_cancels_ambient_light_through_the_converter(tmp_path, running):
+def test_pulsed_scheme_cancels_ambient_light_through_the_converter(tmp_path, daemon_and_client):
     # sunlight on both heads: 3 uA of background against ~5 uA of signal at 0.9 m
     pulsed = {**PSD, "twin_ambient_a": 3e-6}
     steady = {**PSD, "name": "steady", "i2c_address": 0x49, "emitter_gpio": "",
               "twin_ambient_a": 3e-6}
     cfg = config(tmp_path, pulsed, steady)
-    daemon, client = running(cfg)
+    daemon, client = daemon_and_client(cfg)
     prefix = cfg.bus.prefix
     ranges = {name: Collector(client, f"{prefix}/psd/{name}/range", messages.RANGE)
               for name in ("psd", "steady")}
