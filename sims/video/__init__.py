@@ -1,0 +1,1 @@
+"""Camera twins: the scene's appearance, the lens-and-sensor image, the video signal."""
