@@ -7,7 +7,9 @@ behaves as a vb2 video decoder driver does:
   decoder's native line (720 at 13.5 MHz, 768 at 14.75 MHz; this decoder does not scale),
   a height above one field's 288 lines becomes 576 in an interlaced layout, otherwise one
   field; ``ANY`` becomes ``INTERLACED`` (576) or ``BOTTOM`` (288) as bttv does; ``NONE``
-  (progressive) becomes ``INTERLACED``; GREY, YUYV and UYVY only (else YUYV).
+  (progressive) becomes ``INTERLACED``; the bottom-first layouts (``SEQ_BT``,
+  ``INTERLACED_BT``: the older field is the bottom one) become their top-first twins on a
+  top-first (PAL) signal, as bttv maps SEQ_BT to SEQ_TB; GREY, YUYV and UYVY only (else YUYV).
 - **Buffers** are taken at the start of a frame: a frame that starts with no queued buffer
   is dropped, and ``sequence`` (frames since STREAMON, both fields of an ALTERNATE frame
   share it) counts it all the same, so the consumer sees the gap.
@@ -51,6 +53,7 @@ FOURCCS = ("GREY", "YUYV", "UYVY")
 INTERLACED_LAYOUTS = (v.FIELD_INTERLACED, v.FIELD_INTERLACED_TB, v.FIELD_INTERLACED_BT,
                       v.FIELD_SEQ_TB, v.FIELD_SEQ_BT, v.FIELD_ALTERNATE)
 MAX_BUFFERS = 32
+QUEUE_OPS = ("reqbufs", "qbuf", "streamon", "streamoff")
 
 
 class FrameProducer(Protocol):
@@ -93,7 +96,7 @@ class GrabberDevice:
         self.fmt = self._adjust(scheme.active_samples, 2 * FIELD_LINES, "GREY",
                                 v.FIELD_INTERLACED)
         self.counters = DeviceCounters()
-        self.sync_lost_frames = 0    # fault: frames left without a signal
+        self.no_signal_until_ns = 0  # fault: the camera's signal is gone until then
         self._was_unlocked = False
         self._reset_streaming()
 
@@ -116,6 +119,9 @@ class GrabberDevice:
             field = v.FIELD_INTERLACED if height > FIELD_LINES else v.FIELD_BOTTOM
         elif field == v.FIELD_NONE:
             field = v.FIELD_INTERLACED
+        if self.signal_standard.top_field_first:    # bottom-first layouts: as bttv, top-first
+            field = {v.FIELD_SEQ_BT: v.FIELD_SEQ_TB,
+                     v.FIELD_INTERLACED_BT: v.FIELD_INTERLACED_TB}.get(field, field)
         if field in (v.FIELD_TOP, v.FIELD_BOTTOM, v.FIELD_ALTERNATE):
             height = FIELD_LINES
         else:
@@ -124,8 +130,12 @@ class GrabberDevice:
         return v.CaptureFormat(width, height, fourcc, field, bytesperline,
                                bytesperline * height)
 
+    def lose_signal(self, seconds: float) -> None:
+        """No video for ``seconds`` from now (the camera's cable, a dead camera)."""
+        self.no_signal_until_ns = time.monotonic_ns() + round(seconds * 1e9)
+
     def signal_present(self) -> bool:
-        return self.input == 0 and self.sync_lost_frames == 0
+        return self.input == 0 and time.monotonic_ns() >= self.no_signal_until_ns
 
     def locked(self) -> bool:
         standard_ok = bool(self.std & (v.STD_PAL if self.signal_standard is PAL
@@ -238,8 +248,6 @@ class GrabberDevice:
         field_ns = frame_ns // 2
         if not self.locked():
             self.counters.no_signal += 1
-            if self.sync_lost_frames:
-                self.sync_lost_frames -= 1
             self._was_unlocked = True
             return
         sequence = self.sequence
@@ -325,7 +333,9 @@ class _Errno(Exception):
 class GrabberServer(threading.Thread):
     """Serves one :class:`GrabberDevice` on a Unix socket, one client at a time.
 
-    A second client while one is connected gets EBUSY on every request. The device's frame
+    Any number of clients may open the device (as with V4L2); the one that requests buffers
+    owns the queue until it frees them or goes, and the others get EBUSY for buffer and
+    streaming requests (and for format changes while buffers exist). The device's frame
     clock runs in this thread: rendering happens here, so a frame that takes longer than
     its period delays the next (counted, as a real decoder's missed frames would be).
     """
@@ -335,13 +345,12 @@ class GrabberServer(threading.Thread):
         self.path = path
         self.device = device
         self.stop_event = threading.Event()
-        self.connected = threading.Event()
         self.delivered = threading.Condition()
         self._listener: socket.socket | None = None
         self._bind()
         self._replug_at: float | None = None
-        self._client: socket.socket | None = None
-        self._extra: list[socket.socket] = []
+        self._clients: list[socket.socket] = []
+        self._owner: socket.socket | None = None
         self._lock = threading.Lock()
         self._commands: list[Callable[[], None]] = []
 
@@ -369,7 +378,8 @@ class GrabberServer(threading.Thread):
         """The grabber's cable is pulled: the client loses the device and the node goes
         away (opens fail with ENOENT) until :meth:`replug` or ``replug_after_s``."""
         def pull() -> None:
-            self._drop_client()
+            for sock in list(self._clients):
+                self._drop_client(sock)
             self._unbind()
             self._replug_at = (None if replug_after_s is None
                                else time.monotonic() + replug_after_s)
@@ -396,7 +406,8 @@ class GrabberServer(threading.Thread):
             log.exception("grabber twin %s failed", self.path)
             raise
         finally:
-            self._drop_client()
+            for sock in list(self._clients):
+                self._drop_client(sock)
             self._unbind()
 
     def _run_commands(self) -> None:
@@ -413,30 +424,22 @@ class GrabberServer(threading.Thread):
         while True:
             left = (mono_ns - time.monotonic_ns()) / 1e9
             if left <= 0:
-                return self.device.streaming and self._client is not None
+                return self.device.streaming and self._owner is not None
             self._serve(left)
             if self.stop_event.is_set() or not self.device.streaming:
                 return False
 
     def _serve(self, timeout_s: float) -> None:
-        sockets = [*self._extra]
+        sockets = list(self._clients)
         if self._listener is not None:
             sockets.append(self._listener)
-        if self._client is not None:
-            sockets.append(self._client)
         ready, _, _ = select.select(sockets, [], [], timeout_s)
         for sock in ready:
-            if sock is self._listener and self._listener is not None:
-                conn, _ = self._listener.accept()
-                if self._client is None:
-                    self._client = conn
-                    self.connected.set()
-                else:
-                    self._extra.append(conn)
-            elif sock is self._client:
+            if sock is self._listener:
+                conn, _ = sock.accept()
+                self._clients.append(conn)
+            elif sock in self._clients:
                 self._request(sock)
-            else:
-                self._refuse(sock)
 
     def _request(self, sock: socket.socket) -> None:
         try:
@@ -444,12 +447,17 @@ class GrabberServer(threading.Thread):
         except OSError:
             data = b""
         if not data:
-            self._drop_client()
+            self._drop_client(sock)
             return
         fd = None
         try:
             message = unpack(data)
-            reply, fd = self.device.ioctl(str(message.get("op")), message)
+            op = str(message.get("op"))
+            if op in QUEUE_OPS and self._owner is not None and sock is not self._owner:
+                raise _Errno("EBUSY", "another client owns the buffers")
+            reply, fd = self.device.ioctl(op, message)
+            if op == "reqbufs":
+                self._owner = sock if self.device.count else None
             reply = {"ok": True, **reply}
         except _Errno as exc:
             reply = {"ok": False, "errno": exc.code, "message": str(exc)}
@@ -461,36 +469,27 @@ class GrabberServer(threading.Thread):
             else:
                 socket.send_fds(sock, [pack(reply)], [fd])
         except OSError:
-            self._drop_client()
-
-    def _refuse(self, sock: socket.socket) -> None:
-        try:
-            data = sock.recv(MAX_PACKET)
-            if data:
-                sock.send(pack({"ok": False, "errno": "EBUSY", "message": "device in use"}))
-                return
-        except OSError:
-            pass
-        self._extra.remove(sock)
-        sock.close()
+            self._drop_client(sock)
 
     def _send_event(self, event: dict[str, Any]) -> None:
-        if self._client is None:
+        owner = self._owner
+        if owner is None:
             return
         try:
-            self._client.send(pack(event))
+            owner.send(pack(event))
         except OSError:
-            self._drop_client()
+            self._drop_client(owner)
             return
         with self.delivered:
             self.delivered.notify_all()
 
-    def _drop_client(self) -> None:
-        if self._client is not None:
-            self._client.close()
-            self._client = None
-        self.device.free()
-        self.connected.clear()
+    def _drop_client(self, sock: socket.socket) -> None:
+        if sock in self._clients:
+            self._clients.remove(sock)
+        sock.close()
+        if sock is self._owner:
+            self._owner = None
+            self.device.free()
 
     def close(self) -> None:
         self.stop_event.set()
@@ -498,6 +497,3 @@ class GrabberServer(threading.Thread):
             self.join(timeout=5)
         else:
             self._unbind()
-        for sock in self._extra:
-            sock.close()
-        self._extra.clear()

@@ -16,23 +16,7 @@ from drivers.video.source import FormatRequest
 from drivers.video.standards import BT601, PAL
 from sims.video.v4l2_server import GrabberDevice, GrabberServer
 from tests.conftest import wait_for
-
-
-class RowNumbers:
-    """Field lines carry (frame row + 3 * frame) % 256; counts calls."""
-
-    def __init__(self) -> None:
-        self.calls = 0
-        self.instants: list[tuple[float, float]] = []
-
-    def fields(self, frame: int, t_first: float, t_second: float,
-               fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray]:
-        self.calls += 1
-        self.instants.append((t_first, t_second))
-        rows = np.arange(576)[:, None]
-        image = np.broadcast_to((rows + 3 * frame) % 256, (576, fmt.bytesperline))
-        image = image.astype(np.uint8)
-        return image[0::2], image[1::2]
+from tests.video_helpers import RowNumbers
 
 
 @pytest.fixture
@@ -158,7 +142,7 @@ def test_no_signal_then_relock_flags_the_first_frame(twin):
         first = src.dequeue(1.0)
         assert first is not None and not first.flags & v.BUF_FLAG_ERROR
         src.requeue(first)
-        server.call_soon(lambda: setattr(server.device, "sync_lost_frames", 5))
+        server.call_soon(lambda: server.device.lose_signal(0.2))
         wait_for(lambda: server.device.counters.no_signal >= 5, 2.0, "frames without signal")
         flagged = None
         for _ in range(10):
@@ -174,13 +158,18 @@ def test_no_signal_then_relock_flags_the_first_frame(twin):
         src.close()
 
 
-def test_second_client_is_busy_and_unplug_is_enodev(twin):
+def test_second_client_may_open_but_not_take_the_queue_and_unplug_is_enodev(twin):
     server, _ = twin
     src = open_source(server)
-    other = SimV4l2Source(SCHEME + server.path)
+    src.set_format(FormatRequest(720, 576, "GREY", v.FIELD_INTERLACED))
+    src.start(2)
+    other = open_source(server)
     try:
+        assert other.query_standard() == v.STD_PAL          # a second open is allowed
         with pytest.raises(TransportError, match="EBUSY"):
-            other.open()
+            other.start(2)
+        with pytest.raises(TransportError, match="EBUSY"):
+            other.set_format(FormatRequest(720, 576, "YUYV", v.FIELD_INTERLACED))
     finally:
         other.close()
     server.unplug()
