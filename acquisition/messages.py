@@ -140,6 +140,7 @@ DiagnosticArray = _T[DIAGNOSTIC_ARRAY]
 DiagnosticStatus = _T["diagnostic_msgs/msg/DiagnosticStatus"]
 KeyValue = _T["diagnostic_msgs/msg/KeyValue"]
 Temperature = _T[TEMPERATURE]
+Image = _T["sensor_msgs/msg/Image"]
 OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -153,6 +154,8 @@ TRIANGULATION_UNCERTAINTY = "percept_msgs/msg/TriangulationUncertainty"
 PSD_SPOT = "percept_msgs/msg/PsdSpot"
 ENCODER_STATUS = "percept_msgs/msg/EncoderStatus"
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
+IMAGE = "sensor_msgs/msg/Image"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3
 
@@ -272,3 +275,17 @@ def occupancy_grid(stamp_ns: int, frame_id: str, resolution: float, width: int, 
         height=height, origin=pose_2d(origin_x, origin_y, 0.0))
     return _T[OCCUPANCY_GRID](header=header(stamp_ns, frame_id), info=info,
                               data=np.asarray(data, dtype=np.int8).reshape(-1))
+
+
+def camera_info(stamp_ns: int, frame_id: str, width: int, height: int, fx: float, fy: float,
+                cx: float, cy: float, distortion: Any) -> Any:
+    """``sensor_msgs/CameraInfo`` of an unrectified monocular camera: K from the intrinsics
+    [px], ``plumb_bob`` D = (k1, k2, p1, p2, k3), R identity, P = [K | 0], no binning or ROI."""
+    k = np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
+    p = np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+    roi = _T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                  do_rectify=False)
+    return _T[CAMERA_INFO](header=header(stamp_ns, frame_id), height=height, width=width,
+                           distortion_model="plumb_bob",
+                           d=np.asarray(distortion, dtype=np.float64), k=k,
+                           r=np.eye(3).reshape(-1), p=p, binning_x=0, binning_y=0, roi=roi)

@@ -32,6 +32,7 @@ KINDS: dict[str, str] = {
     "ir_ranger": "acquisition.kinds.psd:IR_RANGER",
     "can_encoder": "acquisition.kinds.can:CAN_ENCODER",
     "canopen_encoder": "acquisition.kinds.can:CANOPEN_ENCODER",
+    "framegrabber": "acquisition.kinds.framegrabber:FRAMEGRABBER",
 }
 
 

@@ -15,12 +15,12 @@ line, **768** active (956 would need 14.9375 MHz).
 
 Decisions (percept design, issue 5): front porch **1.5 us** (the sources give 1.5-1.65),
 back porch 5.8 us, so the active picture starts ``hsync + back porch = 10.5 us`` after 0H.
-288 active lines per field (the 287.5 of the standard: field 1 lines 23-310, line 23 counted as
-a whole row although its first half is blanking; field 2 lines 336-623), 576 per frame; frame
-row ``r`` is line ``r // 2`` of the top field (r even) or the bottom field (r odd). PAL: the top
-field is the older one. 525/60 (EIA / NTSC M): 525 lines, 59.94 fields/s, line 63.556 us, sync
-4.7 us, front porch 1.5 us, back porch 4.7 us, active 52.6555 us, 240 lines per field, bottom
-field first.
+288 active lines per field (the standard's 287.5, 23.5-310 and 336-623.5, handled as field 1
+lines 23-310 and field 2 lines 336-623: line 23 is frame row 0, its first half blanking), 576
+per frame; frame row ``r`` is line ``r // 2`` of the top field (r even) or the bottom field
+(r odd). PAL: the top field is the older one. 525/60 (EIA / NTSC M): 525 lines, 59.94
+fields/s, line 63.556 us, sync 4.7 us, front porch 1.5 us, back porch 4.7 us, active
+52.6555 us, 240 lines per field, bottom field first.
 
 Sampling: BT.601 at 13.5 MHz for both standards (864 / 858 samples per line, 720 active);
 square pixels at 14.75 MHz (PAL: 944 / 768) and 12 272 727 Hz = 135/11 MHz (NTSC: 780 / 640).

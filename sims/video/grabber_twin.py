@@ -1,0 +1,225 @@
+"""The frame-grabber twin: an analog camera in the shared world, and the decoder that
+digitises it, served as a V4L2 capture device (:mod:`sims.video.v4l2_server`).
+
+Per frame the camera renders the world from its mount on the robot through its lens
+(:mod:`sims.video.camera`): the older field's sensor lines at that field's mid-exposure
+instant, the newer field's 20 ms later, so motion combs a woven frame as it does on a real
+interlaced camera. Sensor traits (noise, PRNU, defects, smear) apply to the photo sites. Then
+one of two paths makes the samples:
+
+- ``analog``: the sites become the CCIR composite signal in volts
+  (:mod:`sims.video.composite`), and the grabber's front end (:mod:`sims.video.digitizer`)
+  finds the syncs, locks its sample clock to the lines and samples, so requantisation,
+  drift, jitter and loss of lock are real. A monochrome camera (the chapter's CCIR case).
+- ``fast``: the same sites sampled at the same ideal instants without the signal
+  (:mod:`sims.video.fastpath`), in colour if asked; tests compare it with the analog path.
+
+Faults: ``silence(seconds)`` (no signal: sync lost, then the decoder re-locks), ``fault
+("noisy", {"snr_db": x})`` (a noisy signal), ``unplug`` / ``replug`` (the device node goes
+away); a consumer too slow to requeue buffers gets dropped frames and sequence gaps.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivers.video import source as v
+from drivers.video.standards import PAL, scheme_for
+from sims.serial_twin import SimClock
+from sims.video import fastpath
+from sims.video.camera import CameraModel, Lens, SensorGeometry, SensorTraits, apply_traits
+from sims.video.scene import Appearance, default_appearance
+from sims.video.v4l2_server import GrabberDevice, GrabberServer
+from sims.world import Pose2D, World
+
+LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """The camera and decoder the config describes (units: m, rad, mm, dB, ppm, ns, s)."""
+
+    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)   # x, y [m], yaw [rad] on the robot
+    height_m: float = 0.3
+    pitch_rad: float = 0.0       # positive tilts the camera up (sims.video.camera)
+    focal_length_mm: float = 6.0
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    sensor_mm: tuple[float, float] = (6.3917, 4.8)   # 4.8 x 767 / 576: square at 14.75 MHz
+    sites: tuple[int, int] = (604, 576)
+    sampling: str = "bt601"
+    path: str = "fast"
+    colour: bool = False
+    snr_db: float | None = 50.0
+    prnu: float = 0.01
+    defects: int = 4
+    smear: bool = True
+    drift_ppm: float = 0.0
+    jitter_ns: float = 0.0
+    exposure_s: float = 0.02
+
+
+class CameraProducer:
+    """Makes the two fields of a frame in the device's format (a FrameProducer)."""
+
+    def __init__(self, spec: CameraSpec, world: World, appearance: Appearance | None = None,
+                 seed: int = 0) -> None:
+        self.spec = spec
+        self.world = world
+        self.appearance = appearance or default_appearance(world)
+        self.standard = PAL
+        self.scheme = scheme_for(PAL, spec.sampling)
+        k1, k2, p1, p2, k3 = spec.distortion
+        self.camera = CameraModel(
+            SensorGeometry(sites_h=spec.sites[0], sites_v=spec.sites[1],
+                           width_mm=spec.sensor_mm[0], height_mm=spec.sensor_mm[1]),
+            Lens(spec.focal_length_mm, k1, k2, p1, p2, k3),
+            Pose2D(*spec.mount), height_m=spec.height_m, pitch_rad=spec.pitch_rad)
+        self.traits = SensorTraits(snr_db=spec.snr_db, prnu=spec.prnu, defects=spec.defects,
+                                   smear=spec.smear, seed=seed)
+        self.rng = np.random.default_rng(seed)
+        self.signal_snr_db: float | None = None   # fault: extra noise on the cable
+        self._encoder: Any = None
+        self._digitizer: Any = None
+        self.lost_fields = 0
+        self.lock = threading.Lock()
+
+    # --- photo sites ---------------------------------------------------------------------
+    def sites(self, t_first: float, t_second: float) -> np.ndarray:
+        """The sensor image of one frame, float32 (lines, sites, 3): each field's lines
+        rendered at its own instant (PAL: the top field, even rows, first)."""
+        rows = self.camera.sensor.sites_v
+        image = np.empty((rows, self.camera.sensor.sites_h, 3), np.float32)
+        top_t, bottom_t = ((t_first, t_second) if self.standard.top_field_first
+                           else (t_second, t_first))
+        image[0::2] = self.camera.render(self.world, self.appearance, top_t,
+                                         rows=slice(0, None, 2))
+        image[1::2] = self.camera.render(self.world, self.appearance, bottom_t,
+                                         rows=slice(1, None, 2))
+        return apply_traits(image, self.traits, self.rng)
+
+    # --- FrameProducer -----------------------------------------------------------------------
+    def fields(self, frame: int, t_first: float, t_second: float,
+               fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray] | None:
+        with self.lock:
+            sites = self.sites(t_first, t_second)
+            if self.spec.path == "analog":
+                return self._analog(sites, fmt)
+            return self._fast(sites, fmt)
+
+    def _fast(self, sites: np.ndarray, fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray]:
+        colour = self.spec.colour and fmt.fourcc != "GREY"
+        values = sites if colour else sites @ LUMA
+        samples = fastpath.sample_sites(values, self.standard, self.scheme)
+        if self.signal_snr_db is not None:
+            sigma = 10 ** (-self.signal_snr_db / 20)
+            samples = samples + self.rng.normal(0, sigma, samples.shape).astype(np.float32)
+        packed = self._pack(samples, fmt, colour)
+        return self._order(packed)
+
+    def _analog(self, sites: np.ndarray, fmt: v.CaptureFormat
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+        from sims.video.composite import CompositeEncoder
+        from sims.video.digitizer import Digitizer
+
+        if self._encoder is None:
+            self._encoder = CompositeEncoder(self.standard, snr_db=self.signal_snr_db,
+                                             seed=int(self.rng.integers(1 << 31)),
+                                             line_rate_error_ppm=self.spec.drift_ppm)
+            self._digitizer = Digitizer(self.standard, self.scheme, self._encoder.sim_rate_hz,
+                                        jitter_ns=self.spec.jitter_ns,
+                                        seed=int(self.rng.integers(1 << 31)))
+        self._encoder.snr_db = self.signal_snr_db
+        signal = self._encoder.encode_frame(sites @ LUMA)
+        got = self._digitizer.feed(signal)
+        fields = {f.parity: f for f in got if f.locked}
+        self.lost_fields += sum(1 for f in got if not f.locked)
+        if "top" not in fields or "bottom" not in fields:
+            return None
+        y = [fields["top"].y, fields["bottom"].y]
+        packed = [self._pack_y(f, fmt) for f in y]
+        top, bottom = packed
+        return (top, bottom) if self.standard.top_field_first else (bottom, top)
+
+    def no_signal(self) -> None:
+        """Feed the digitizer a frame of nothing (the camera unplugged from the grabber)."""
+        with self.lock:
+            if self._encoder is not None:
+                self._digitizer.feed(self._encoder.no_signal(self.standard.frame_s))
+
+    def _order(self, packed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        top, bottom = packed[0::2], packed[1::2]
+        return (top, bottom) if self.standard.top_field_first else (bottom, top)
+
+    def _pack(self, samples: np.ndarray, fmt: v.CaptureFormat, colour: bool) -> np.ndarray:
+        """Float samples (lines, width[, 3]) to the buffer's bytes per line."""
+        if colour:
+            yuyv = fastpath.rgb_to_yuyv(samples)
+            return _swap_uyvy(yuyv) if fmt.fourcc == "UYVY" else yuyv
+        return self._pack_y(fastpath.quantise_y(samples), fmt)
+
+    @staticmethod
+    def _pack_y(y: np.ndarray, fmt: v.CaptureFormat) -> np.ndarray:
+        if fmt.fourcc == "GREY":
+            return y
+        out = np.full((y.shape[0], 2 * y.shape[1]), 128, np.uint8)
+        if fmt.fourcc == "YUYV":
+            out[:, 0::2] = y
+        else:
+            out[:, 1::2] = y
+        return out
+
+
+def _swap_uyvy(yuyv: np.ndarray) -> np.ndarray:
+    out = np.empty_like(yuyv)
+    out[:, 0::2], out[:, 1::2] = yuyv[:, 1::2], yuyv[:, 0::2]
+    return out
+
+
+class GrabberTwin:
+    """The twin as the daemon and ``percept sim`` run it: producer, device and server."""
+
+    def __init__(self, name: str, path: str, spec: CameraSpec, world: World, clock: SimClock,
+                 seed: int = 0, appearance: Appearance | None = None) -> None:
+        self.name = name
+        self.path = path
+        self.producer = CameraProducer(spec, world, appearance, seed)
+        self.device = GrabberDevice(self.producer, self.producer.scheme, PAL,
+                                    exposure_s=spec.exposure_s,
+                                    world_time=clock.world_time)
+        self.server = GrabberServer(path, self.device)
+
+    def start(self) -> None:
+        self.server.start()
+
+    def close(self) -> None:
+        self.server.close()
+
+    # --- faults (from percept sim's stdin and tests) ---------------------------------------
+    def silence(self, seconds: float) -> None:
+        """No signal for ``seconds``: the decoder loses sync, then re-locks."""
+        frames = max(1, math.ceil(seconds / PAL.frame_s))
+
+        def lose() -> None:
+            self.device.lose_signal(seconds)
+            for _ in range(min(frames, 3)):
+                self.producer.no_signal()
+
+        self.server.call_soon(lose)
+
+    def unplug(self, replug_after_s: float | None = None) -> None:
+        self.server.unplug(replug_after_s)
+
+    def replug(self) -> None:
+        self.server.replug()
+
+    def fault(self, name: str, request: dict[str, Any]) -> None:
+        if name == "noisy":
+            snr = request.get("snr_db")
+            self.producer.signal_snr_db = None if snr is None else float(snr)
+        else:
+            raise ValueError(f"unknown fault {name!r} (noisy, silence, unplug, replug)")
