@@ -1,8 +1,8 @@
 """Baseline publisher: raw Zenoh puts carrying CLOCK_MONOTONIC ns, nothing else.
 
 Opens a session exactly as the daemon does (router mode, same listen endpoint) and puts a
-64-byte payload whose first 8 bytes are the monotonic time of the put, at RATE Hz.
-Usage: python -m bench.raw_zenoh_pub ENDPOINT KEY RATE COUNT
+SIZE-byte payload (default 64) whose first 8 bytes are the monotonic time of the put, at RATE Hz.
+Usage: python -m bench.raw_zenoh_pub ENDPOINT KEY RATE COUNT [SIZE]
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from acquisition.config import BusConfig
 
 def main() -> None:
     endpoint, key, rate, count = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
+    size = int(sys.argv[5]) if len(sys.argv) > 5 else 64
     session = open_session(BusConfig(listen=(endpoint,)))
     publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
                                           priority=zenoh.Priority.DATA_HIGH, express=True)
@@ -31,7 +32,7 @@ def main() -> None:
         delay = target - time.monotonic()
         if delay > 0:
             tick.wait(delay)
-        publisher.put(time.monotonic_ns().to_bytes(8, "little") + bytes(56))
+        publisher.put(time.monotonic_ns().to_bytes(8, "little") + bytes(size - 8))
     tick.wait(0.5)
     publisher.undeclare()
     session.close()

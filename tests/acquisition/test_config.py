@@ -71,9 +71,10 @@ def test_defaults_keep_the_bus_on_loopback(tmp_path):
 
 def test_the_built_in_robot_is_all_twins():
     config = load_default()
-    assert len(config.devices) == 14
+    assert len(config.devices) == 15
     assert {d.kind for d in config.devices} == {"maxbotix", "srf02", "sick_lms", "psd",
-                                                "ir_ranger", "can_encoder", "canopen_encoder"}
+                                                "ir_ranger", "can_encoder", "canopen_encoder",
+                                                "framegrabber"}
     assert {d.params["adc"] for d in config.devices if "adc" in d.params} == {
         "iio", "ads1115", "mcp3008"}
     assert all(d.twin for d in config.devices)
