@@ -88,8 +88,9 @@ def yuyv_to(data: bytes | bytearray | memoryview | np.ndarray, width: int, heigh
 
 
 def studio_to_full(y: np.ndarray) -> np.ndarray:
-    """Expand studio-range luma (16..235) to full range (0..255), uint8, clipped."""
-    return _STUDIO_LUT[y]
+    """Expand studio-range luma (16..235) to full range (0..255), uint8, clipped (a new
+    array; ``cv2.LUT``, 4x numpy's gather)."""
+    return cv2.LUT(np.ascontiguousarray(y), _STUDIO_LUT)
 
 
 # --- fields --------------------------------------------------------------------------------

@@ -64,6 +64,7 @@ ENCODINGS = ("mono8", "bgr8", "rgb8", "yuv422")
 DEINTERLACE = ("weave", "bob", "fields")
 SQUARE_PIXELS = ("crop702", "crop704", "stretch", "none")
 SINGLE_FIELD = (v.FIELD_TOP, v.FIELD_BOTTOM, v.FIELD_ALTERNATE)
+FIRST_FRAME_S = 2.0   # after STREAMON a decoder may take a few frames to lock [s]
 
 
 @dataclass(frozen=True)
@@ -250,7 +251,10 @@ class FramegrabberSession:
             self._stats.timeouts += 1
             silence = time.monotonic() - self._last_frame_mono
             frame_s = self.settings.video_standard.frame_s
-            if silence > max(self.settings.stale_frames * frame_s, self.settings.frame_timeout_s):
+            limit = max(self.settings.stale_frames * frame_s, self.settings.frame_timeout_s)
+            if self._last_sequence is None:
+                limit = max(limit, FIRST_FRAME_S)     # the decoder locks, the first DMA
+            if silence > limit:
                 raise DeviceTimeout(f"{self.channel}: no frame for {silence:.2f} s")
             return []
         self._last_frame_mono = time.monotonic()
@@ -310,14 +314,18 @@ class FramegrabberSession:
 
         gap = self._gap(buffer.sequence)
         older_top = _older_is_top(buffer.field, standard)
-        top, bottom = convert.split_fields(raw, buffer.field)
         first_start = (eof + 0 if soe else eof - 2 * field_ns) - exposure_ns
         second_start = first_start + field_ns
         starts = (first_start, second_start) if older_top else (second_start, first_start)
         if s.deinterlace == "weave":
-            frame = convert.weave(self._convert(top), self._convert(bottom))
+            if buffer.field in (v.FIELD_SEQ_TB, v.FIELD_SEQ_BT):
+                frame = convert.weave(*(self._convert(f)
+                                        for f in convert.split_fields(raw, buffer.field)))
+            else:                      # interleaved already: the buffer is the woven frame
+                frame = self._convert(raw)
             return [self._frame(frame, "frame", min(starts), eof, buffer.sequence, gap, error,
                                 rows=2, row_offset=0.0)]
+        top, bottom = convert.split_fields(raw, buffer.field)
         pair = [(v.FIELD_TOP, top, starts[0]), (v.FIELD_BOTTOM, bottom, starts[1])]
         pair.sort(key=lambda item: item[2])
         return [self._field_frame(self._convert(img), parity, start, eof, buffer.sequence,

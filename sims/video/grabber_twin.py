@@ -102,6 +102,12 @@ class CameraProducer:
                                          rows=slice(1, None, 2))
         return apply_traits(image, self.traits, self.rng)
 
+    def warm_up(self) -> None:
+        """Build the texture atlas and the per-site rays (about a second), so the first
+        frame after STREAMON is not late."""
+        with self.lock:
+            self.sites(0.0, self.standard.field_s)
+
     # --- FrameProducer -----------------------------------------------------------------------
     def fields(self, frame: int, t_first: float, t_second: float,
                fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray] | None:

@@ -28,6 +28,7 @@ charge at the vertical retrace; the exposure ends there).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import logging
 import mmap
@@ -76,6 +77,7 @@ class DeviceCounters:
     delivered: int = 0    # buffers handed to the consumer
     dropped: int = 0      # frames with no queued buffer at their start
     no_signal: int = 0    # frames without lock
+    overrun: int = 0      # frames lost because the twin's rendering ran late
 
 
 class GrabberDevice:
@@ -239,11 +241,22 @@ class GrabberDevice:
         return self.t0_ns + round(self.next_frame * self.frame_s() * 1e9)
 
     def run_frame(self, send: Callable[[dict[str, Any]], None],
-                  wait_until: Callable[[int], bool]) -> None:
-        """Capture the frame that starts now: claim a buffer, produce, deliver at EOF."""
+                  wait_until: Callable[[int], bool],
+                  compute: Callable[[Callable[[], Any]], Any] = lambda fn: fn()) -> None:
+        """Capture the frame that starts now: claim a buffer, produce, deliver at EOF.
+
+        The signal does not wait for the twin: if rendering the last frame ran past this
+        one's start, the frames whose start has passed are lost (``overrun``; the sequence
+        counts them, as a decoder counts frames it had no buffer for)."""
+        frame_ns = round(self.frame_s() * 1e9)
+        late = (time.monotonic_ns() - (self.t0_ns + self.next_frame * frame_ns)) // frame_ns
+        if late > 0:
+            self.next_frame += late
+            self.counters.overrun += late
+            if self.locked():
+                self.sequence += late
         n = self.next_frame
         self.next_frame += 1
-        frame_ns = round(self.frame_s() * 1e9)
         start_ns = self.t0_ns + n * frame_ns
         field_ns = frame_ns // 2
         if not self.locked():
@@ -261,7 +274,11 @@ class GrabberDevice:
         half = self.exposure_s / 2
         t_first = self.world_time(start_ns - round(half * 1e9))
         t_second = self.world_time(start_ns + field_ns - round(half * 1e9))
-        fields = self.producer.fields(n, t_first, t_second, self.fmt)
+        fmt = self.fmt
+        # rendering runs beside the request loop (the kernel answers QBUF while DMA runs)
+        fields = compute(lambda: self.producer.fields(n, t_first, t_second, fmt))
+        if self.memory is None or not self.streaming or first >= self.count:
+            return          # streaming stopped, or the buffers went, while rendering
         flags = v.BUF_FLAG_TIMESTAMP_MONOTONIC | v.BUF_FLAG_TSTAMP_SRC_EOF
         if self._was_unlocked:
             flags |= v.BUF_FLAG_ERROR
@@ -351,6 +368,9 @@ class GrabberServer(threading.Thread):
         self._replug_at: float | None = None
         self._clients: list[socket.socket] = []
         self._owner: socket.socket | None = None
+        self._pool = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix=f"twin-render-{os.path.basename(path)}")
+        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self._lock = threading.Lock()
         self._commands: list[Callable[[], None]] = []
 
@@ -393,6 +413,9 @@ class GrabberServer(threading.Thread):
         self.call_soon(plug)
 
     def run(self) -> None:
+        warm_up = getattr(self.device.producer, "warm_up", None)
+        if warm_up is not None:      # textures and rays once, before anyone streams
+            self._compute(warm_up)
         try:
             while not self.stop_event.is_set():
                 self._run_commands()
@@ -401,7 +424,7 @@ class GrabberServer(threading.Thread):
                 self._serve(min(timeout, 0.1))
                 due = self.device.next_event_ns()
                 if due is not None and time.monotonic_ns() >= due:
-                    self.device.run_frame(self._send_event, self._wait_until)
+                    self.device.run_frame(self._send_event, self._wait_until, self._compute)
         except Exception:   # the twin must never die silently
             log.exception("grabber twin %s failed", self.path)
             raise
@@ -409,6 +432,9 @@ class GrabberServer(threading.Thread):
             for sock in list(self._clients):
                 self._drop_client(sock)
             self._unbind()
+            self._pool.shutdown(wait=True)
+            os.close(self._wake_r)
+            os.close(self._wake_w)
 
     def _run_commands(self) -> None:
         if self._replug_at is not None and time.monotonic() >= self._replug_at:
@@ -418,6 +444,18 @@ class GrabberServer(threading.Thread):
             commands, self._commands = self._commands, []
         for command in commands:
             command()
+
+    def _compute(self, fn: Callable[[], Any]) -> Any:
+        """Run ``fn`` on the render thread, serving requests until it is done."""
+        future = self._pool.submit(fn)
+        future.add_done_callback(lambda _f: os.write(self._wake_w, b"."))
+        while not future.done():
+            self._serve(1.0)
+            if self.stop_event.is_set():
+                break
+        with contextlib.suppress(BlockingIOError):
+            os.read(self._wake_r, 64)
+        return future.result()
 
     def _wait_until(self, mono_ns: int) -> bool:
         """Serve requests until ``mono_ns``; False if the client went or streaming stopped."""
@@ -430,7 +468,7 @@ class GrabberServer(threading.Thread):
                 return False
 
     def _serve(self, timeout_s: float) -> None:
-        sockets = list(self._clients)
+        sockets: list[Any] = [*self._clients, self._wake_r]
         if self._listener is not None:
             sockets.append(self._listener)
         ready, _, _ = select.select(sockets, [], [], timeout_s)
@@ -438,6 +476,9 @@ class GrabberServer(threading.Thread):
             if sock is self._listener:
                 conn, _ = sock.accept()
                 self._clients.append(conn)
+            elif sock is self._wake_r:
+                with contextlib.suppress(BlockingIOError):
+                    os.read(self._wake_r, 64)
             elif sock in self._clients:
                 self._request(sock)
 

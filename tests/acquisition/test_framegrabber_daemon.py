@@ -28,8 +28,7 @@ class Attachments:
         self.sub = session.declare_subscriber(key, self._on)
 
     def _on(self, sample):
-        seq, _stamp, _gid = attachment.decode(bytes(sample.attachment.to_bytes()))
-        self.seqs.append(seq)
+        self.seqs.append(attachment.decode(bytes(sample.attachment.to_bytes())).seq)
 
 
 def test_images_and_camera_info_stream_from_the_twin(tmp_path, daemon_and_client):
@@ -53,7 +52,8 @@ def test_images_and_camera_info_stream_from_the_twin(tmp_path, daemon_and_client
     assert all(b - a == pytest.approx(40e6, abs=2e6) for a, b in zip(stamps, stamps[1:],
                                                                     strict=False)
                if b - a < 60e6)
-    assert seqs.seqs == sorted(seqs.seqs) and len(set(seqs.seqs)) == len(seqs.seqs)
+    assert len(seqs.seqs) >= 10
+    assert seqs.seqs == list(range(seqs.seqs[0], seqs.seqs[0] + len(seqs.seqs)))
     snap = {d["name"]: d for d in daemon.status()["devices"]}["cam"]
     assert snap["state"] == "STREAMING" and snap["pixel_aspect"] == "1/1"
     # the stamp is the start of exposure: about 40 ms + the exposure before the frame's end
