@@ -112,6 +112,18 @@ uint32 jumps
 uint32 wraps
 uint16 emergency_code
 """,
+    # per published camera image: what V4L2 said about its buffer (header stamp: the image's
+    # start of exposure; end_of_frame: the driver's own stamp)
+    "percept_msgs/msg/FrameInfo": """
+std_msgs/Header header
+uint32 sequence
+uint32 gap
+uint64 dropped_total
+string field
+bool error
+builtin_interfaces/Time end_of_frame
+float64 pixel_aspect
+""",
 }
 
 
@@ -153,6 +165,8 @@ OBJECT_DISTANCES = "percept_msgs/msg/ObjectDistances"
 TRIANGULATION_UNCERTAINTY = "percept_msgs/msg/TriangulationUncertainty"
 PSD_SPOT = "percept_msgs/msg/PsdSpot"
 ENCODER_STATUS = "percept_msgs/msg/EncoderStatus"
+FRAME_INFO = "percept_msgs/msg/FrameInfo"
+FrameInfo = _T[FRAME_INFO]
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -281,11 +295,12 @@ def camera_info(stamp_ns: int, frame_id: str, width: int, height: int, fx: float
                 cx: float, cy: float, distortion: Any) -> Any:
     """``sensor_msgs/CameraInfo`` of an unrectified monocular camera: K from the intrinsics
     [px], ``plumb_bob`` D = (k1, k2, p1, p2, k3), R identity, P = [K | 0], no binning or ROI."""
-    k = np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
-    p = np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+    from drivers.video.geometry import camera_matrices
+
+    k, d, r, p = (np.array(m, dtype=np.float64)
+                  for m in camera_matrices(fx, fy, cx, cy, tuple(distortion)))
     roi = _T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                   do_rectify=False)
     return _T[CAMERA_INFO](header=header(stamp_ns, frame_id), height=height, width=width,
-                           distortion_model="plumb_bob",
-                           d=np.asarray(distortion, dtype=np.float64), k=k,
-                           r=np.eye(3).reshape(-1), p=p, binning_x=0, binning_y=0, roi=roi)
+                           distortion_model="plumb_bob", d=d, k=k, r=r, p=p, binning_x=0,
+                           binning_y=0, roi=roi)

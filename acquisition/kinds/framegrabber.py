@@ -69,7 +69,8 @@ KEYS = (
     Key("out_width", (int,), 768, "width after square-pixel resampling [px]",
         schema.in_range(16, 1920)),
     Key("encoding", (str,), "mono8", "published encoding: mono8, bgr8, rgb8 or yuv422 "
-        "(untouched)", schema.one_of(*ENCODINGS)),
+        "(untouched; published as ROS names it: yuv422 for UYVY, yuv422_yuy2 for YUYV)",
+        schema.one_of(*ENCODINGS)),
     Key("exposure_s", (float,), 0.02,
         "integration time [s] (a field period without shutter); stamps are start of exposure",
         schema.in_range(1e-5, 0.04)),
@@ -147,9 +148,15 @@ class FramegrabberKind:
             if q["twin_colour"] and q["twin_path"] == "analog":
                 refuse("twin_colour", "the analog path is a monochrome CCIR camera")
             sites = q["twin_sites"]
-            if len(sites) != 2 or not all(isinstance(x, int) and 16 <= x <= 4096
-                                          for x in sites):
-                refuse("twin_sites", "must be [columns, lines], integers 16-4096")
+            if len(sites) != 2 or not all(isinstance(x, int) for x in sites) \
+                    or not 16 <= sites[0] <= 4096 or sites[1] != 576:
+                refuse("twin_sites", "must be [columns, 576]: one CCIR line per sensor row, "
+                       "16-4096 columns")
+            half_fov = math.degrees(math.atan(q["sensor_height_mm"] / 2
+                                              / q["focal_length_mm"]))
+            if device.twin and abs(q["pitch_deg"]) + half_fov >= 89.0:
+                refuse("pitch_deg", f"pitch {q['pitch_deg']} deg with a {half_fov:.0f} deg "
+                       "half field of view looks past the vertical")
             if device.twin and q["standard"] != "pal":
                 refuse("standard", "the twin is a CCIR 625/50 camera")
 
@@ -161,7 +168,8 @@ class FramegrabberKind:
         return standard.frame_s if device.params["deinterlace"] == "weave" else standard.field_s
 
     def streams(self, device: DeviceConfig) -> dict[str, str]:
-        return {"image": messages.IMAGE, "camera_info": messages.CAMERA_INFO}
+        return {"image": messages.IMAGE, "camera_info": messages.CAMERA_INFO,
+                "frame_info": messages.FRAME_INFO}
 
     def temperature_key(self, device: DeviceConfig) -> str:
         return ""
@@ -192,8 +200,15 @@ class FramegrabberKind:
         k = value.intrinsics
         info = messages.camera_info(stamp, device.frame_id, value.width, value.height,
                                     k.fx, k.fy, k.cx, k.cy, k.distortion)
+        eof_sec, eof_nsec = divmod(to_wall_ns(value.eof_mono_ns), 1_000_000_000)
+        frame_info = messages.FrameInfo(
+            header=messages.header(stamp, device.frame_id), sequence=value.sequence,
+            gap=value.gap, dropped_total=value.dropped_total, field=value.field,
+            error=value.error, end_of_frame=messages.Time(sec=eof_sec, nanosec=eof_nsec),
+            pixel_aspect=float(value.pixel_aspect))
         return [Publication("image", messages.IMAGE, payload, stamp),
-                Publication("camera_info", messages.CAMERA_INFO, info, stamp)]
+                Publication("camera_info", messages.CAMERA_INFO, info, stamp),
+                Publication("frame_info", messages.FRAME_INFO, frame_info, stamp)]
 
     def status_fields(self, device: DeviceConfig, value: VideoFrame) -> dict[str, Any]:
         return {"sequence": value.sequence, "field": value.field, "error_flag": value.error,

@@ -9,13 +9,16 @@ asked is refused here, by name), CROPCAP for the pixel aspect (never hard-coded)
 Per buffer:
 
 - **Sequence gaps**: ``gap = sequence - last - 1`` frames were dropped (V4L2 counts frames it
-  received with no free buffer); both fields of an ALTERNATE frame share a sequence.
+  received with no free buffer, from 0 at STREAMON); both fields of an ALTERNATE frame share a
+  sequence, and a frame whose second field never came is counted too. A buffer shorter than
+  the format (a short DMA) is counted and skipped.
 - **Stamps**: converted to CLOCK_MONOTONIC if the driver says so or the value is plainly
   wall-clock time (UNKNOWN clocks of pre-3.9 drivers), then from the buffer's event (EOF by
   default, SOE when flagged) to the **start of exposure of each field**: field ``i`` of a
-  buffer (in time order) began transmission ``(fields - i) * field_s`` before an EOF stamp
-  (``i * field_s`` after an SOE one), and its exposure began ``exposure_s`` before that (a
-  frame-transfer CCD: integration ends when the field is moved to storage). The EOF is taken
+  buffer (in time order) began transmission ``(fields - i) * field_s`` before an EOF stamp,
+  and its exposure began ``exposure_s`` before that (a frame-transfer CCD: integration ends
+  when the field is moved to storage); an SOE stamp is the start of exposure of the first
+  field itself (V4L2: "start of exposure"), the next field ``field_s`` later. The EOF is taken
   as the end of the last field's period (the last active line ends 2.5 lines, 160 us, earlier
   in PAL; not corrected).
 - **Field order**: INTERLACED is older-top for PAL and older-bottom for NTSC; ``_TB``/``_BT``
@@ -24,9 +27,12 @@ Per buffer:
   combing on motion), ``bob`` (each field line-doubled to its true rows, two images per frame),
   ``fields`` (each field as its own 288-line image, 50 Hz). ALTERNATE buffers are paired by
   sequence for ``weave``.
-- **Colour, then square pixels**: YUYV to mono8/bgr8/rgb8 (or left as yuv422), then the
-  precomputed crop-and-resample of :mod:`drivers.video.geometry`. The intrinsics published
-  with each image follow from the focal length, the sensor height and the geometry the image
+- **Colour, then square pixels**: YUYV/UYVY to mono8/bgr8/rgb8 (or untouched: published as
+  ROS names them, ``yuv422`` for UYVY and ``yuv422_yuy2`` for YUYV), then the precomputed
+  crop-and-resample of :mod:`drivers.video.geometry`. The pixels' aspect is CROPCAP's
+  ``pixelaspect`` for the default crop, scaled by the granted size against that crop (a
+  bttv scaling to 768 changes it); scaled heights are refused. The intrinsics published with
+  each image follow from the focal length, the sensor height and the geometry the image
   actually has (fx != fy without resampling).
 - ``V4L2_BUF_FLAG_ERROR`` becomes the frame's ``error`` flag; frames are still published.
 """
@@ -111,7 +117,8 @@ class VideoFrame:
     """One published image: ``image`` uint8 (H, W), (H, W, 3), or (H, 2W) for yuv422.
 
     ``stamp_mono_ns``: start of exposure (the older field's for a woven frame);
-    ``eof_mono_ns``: the driver's stamp as CLOCK_MONOTONIC; ``sequence``: the V4L2 frame
+    ``eof_mono_ns``: the driver's stamp as CLOCK_MONOTONIC (for an SOE driver, its start of
+    frame); ``sequence``: the V4L2 frame
     counter; ``gap``: frames lost just before this one; ``field``: "frame", "top" or
     "bottom"; ``error``: the driver flagged the data as possibly corrupt.
     """
@@ -126,10 +133,11 @@ class VideoFrame:
     error: bool
     intrinsics: Intrinsics
     pixel_aspect: Fraction    # of the published pixels, y / x
+    dropped_total: int = 0    # frames lost since the session opened
 
     @property
     def width(self) -> int:
-        return self.image.shape[1] // (2 if self.encoding == "yuv422" else 1)
+        return self.image.shape[1] // (2 if self.encoding.startswith("yuv422") else 1)
 
     @property
     def height(self) -> int:
@@ -177,6 +185,11 @@ class FramegrabberSession:
         self._pending: _Pending | None = None
         self._last_frame_mono = 0.0
         self._resampler: geometry.SquarePixelResampler | None = None
+        self._aspect = Fraction(1)
+        self._window_px: tuple[float, float] | None = None
+        self._published = settings.encoding
+        self._partial: tuple[int, int] | None = None
+        self._lost = 0     # frames lost that the next published frame's gap reports
 
     # --- set-up ----------------------------------------------------------------------------
     def open(self) -> None:
@@ -216,29 +229,51 @@ class FramegrabberSession:
         self.status.granted = granted
         crop = source.crop_capability()
         self.status.pixelaspect = crop.pixelaspect
+        lines = standard.active_lines_per_field
+        single = granted.field in SINGLE_FIELD
+        if granted.height != (lines if single else 2 * lines):
+            raise FormatRefused(f"{info.card}: {granted.height} lines granted; a {standard.name} "
+                                f"{'field' if single else 'frame'} has "
+                                f"{lines if single else 2 * lines} (scaled heights are not "
+                                "supported)")
+        # the pixels' own aspect: CROPCAP's figure holds for the default crop unscaled
+        frame_height = granted.height * (2 if single else 1)
+        scale_x = Fraction(granted.width, crop.defrect.width)
+        self._aspect = (crop.pixelaspect * scale_x
+                        * Fraction(crop.defrect.height, frame_height))
+        self._window_px = self._window(crop.defrect.width, float(scale_x))
+        self._published = s.encoding
+        if s.encoding == "yuv422":     # ROS: yuv422 is UYVY, yuv422_yuy2 is YUYV
+            self._published = "yuv422" if granted.fourcc == "UYVY" else "yuv422_yuy2"
         self._resampler = None
         if s.square_pixels != "none" and s.encoding != "yuv422":
-            window = self._window(granted, crop.pixelaspect)
-            lines = s.video_standard.active_lines_per_field
+            if s.square_pixels == "crop702" and self._window_px is None:
+                raise FormatRefused(f"{info.card}: a {crop.defrect.width}-sample line is no "
+                                    "sampling this driver knows the 52 us picture of: use "
+                                    "square_pixels = stretch or none")
             rows = lines if s.deinterlace == "fields" else 2 * lines
             self._resampler = geometry.SquarePixelResampler(
-                granted.width, rows, crop.pixelaspect, window,
+                granted.width, rows, self._aspect, self._window_px,
                 s.square_pixels, out_width=s.out_width)
         self.status.buffers = source.start(s.buffers)
         self._last_sequence = None
         self._pending = None
+        self._partial: tuple[int, int] | None = None   # (sequence, parity) of a lone field
         self._last_frame_mono = time.monotonic()
         log.info("%s: %s %dx%d %s %s, pixel aspect %s, %d buffers", self.channel, info.card,
                  granted.width, granted.height, granted.fourcc, _field_name(granted.field),
                  crop.pixelaspect, self.status.buffers)
 
-    def _window(self, granted: CaptureFormat, aspect: Fraction) -> tuple[float, float] | None:
-        """The analog picture within the line, where the sampling is one this code knows."""
+    def _window(self, native_width: int, scale_x: float) -> tuple[float, float] | None:
+        """The 52 us analog picture in image columns: ``(first, width)``, from the sampling
+        whose line is ``native_width`` samples (the default crop), scaled as captured; None
+        for a sampling this code does not know (e.g. bttv's 4 fsc)."""
         standard = self.settings.video_standard
         for name in ("bt601", "square"):
             scheme = scheme_for(standard, name)
-            if scheme.active_samples == granted.width:
-                return active_window(standard, scheme)
+            if scheme.active_samples == native_width:
+                first, width = active_window(standard, scheme)
+                return (first + 0.5) * scale_x - 0.5, width * scale_x
         return None
 
     # --- streaming -------------------------------------------------------------------------
@@ -265,14 +300,23 @@ class FramegrabberSession:
         return [Measurement(self.channel, f) for f in frames]
 
     def _gap(self, sequence: int) -> int:
+        """Frames lost before ``sequence``: V4L2 counts from 0 at STREAMON, so the first
+        buffer's own number is its gap; a counter that goes back restarted (a new stream)."""
         last = self._last_sequence
         self._last_sequence = sequence
-        if last is None or sequence < last:   # first frame, or the driver restarted counting
-            return 0
-        gap = max(0, sequence - last - 1)
-        self.status.dropped += gap
-        self._stats.extra["dropped_frames"] = self.status.dropped
+        if last is None or sequence < last:
+            gap = sequence if last is None else 0
+        else:
+            gap = max(0, sequence - last - 1)
+        self._count_lost(gap)
+        gap += self._lost
+        self._lost = 0
         return gap
+
+    def _count_lost(self, frames: int) -> None:
+        if frames:
+            self.status.dropped += frames
+            self._stats.extra["dropped_frames"] = self.status.dropped
 
     def _eof_mono_ns(self, buffer: CapturedBuffer) -> int:
         clock = buffer.flags & v.BUF_FLAG_TIMESTAMP_MASK
@@ -295,17 +339,21 @@ class FramegrabberSession:
         if error:
             self.status.error_frames += 1
             self._stats.bad_frames += 1
+        if buffer.bytesused < granted.sizeimage:      # a short DMA: nothing to show
+            self._stats.bad_frames += 1
+            self._stats.extra["short_buffers"] = self._stats.extra.get("short_buffers", 0) + 1
+            self._gap(buffer.sequence)
+            return []
         self._stats.frames += 1
         eof = self._eof_mono_ns(buffer)
+        # SOE stamps the start of the exposure of the buffer's first field; EOF its end
         soe = (buffer.flags & v.BUF_FLAG_TSTAMP_SRC_MASK) == v.BUF_FLAG_TSTAMP_SRC_SOE
         data = np.frombuffer(buffer.data, np.uint8, granted.bytesperline * granted.height)
         raw = data.reshape(granted.height, granted.bytesperline)
 
         if buffer.field in (v.FIELD_TOP, v.FIELD_BOTTOM):       # one field per buffer
-            same_frame = (self._pending is not None
-                          and self._pending.sequence == buffer.sequence)
-            gap = 0 if same_frame else self._gap(buffer.sequence)
-            start = (eof if soe else eof - field_ns) - exposure_ns
+            start = eof if soe else eof - field_ns - exposure_ns
+            gap = self._field_gap(buffer)
             image = self._convert(raw)
             if s.deinterlace == "weave":
                 return self._pair(buffer, image, eof, start, error, gap)
@@ -314,7 +362,7 @@ class FramegrabberSession:
 
         gap = self._gap(buffer.sequence)
         older_top = _older_is_top(buffer.field, standard)
-        first_start = (eof + 0 if soe else eof - 2 * field_ns) - exposure_ns
+        first_start = eof if soe else eof - 2 * field_ns - exposure_ns
         second_start = first_start + field_ns
         starts = (first_start, second_start) if older_top else (second_start, first_start)
         if s.deinterlace == "weave":
@@ -323,8 +371,7 @@ class FramegrabberSession:
                                         for f in convert.split_fields(raw, buffer.field)))
             else:                      # interleaved already: the buffer is the woven frame
                 frame = self._convert(raw)
-            return [self._frame(frame, "frame", min(starts), eof, buffer.sequence, gap, error,
-                                rows=2, row_offset=0.0)]
+            return [self._frame(frame, "frame", min(starts), eof, buffer.sequence, gap, error)]
         top, bottom = convert.split_fields(raw, buffer.field)
         pair = [(v.FIELD_TOP, top, starts[0]), (v.FIELD_BOTTOM, bottom, starts[1])]
         pair.sort(key=lambda item: item[2])
@@ -332,30 +379,51 @@ class FramegrabberSession:
                                   gap if i == 0 else 0, error)
                 for i, (parity, img, start) in enumerate(pair)]
 
+    def _field_gap(self, buffer: CapturedBuffer) -> int:
+        """The gap of a one-field buffer. In ALTERNATE both fields of a frame share the
+        sequence, so the gap is reported with the first; a frame whose partner field never
+        came is counted: as a dropped frame when weaving (it is never published), as a
+        dropped field otherwise."""
+        granted = self.status.granted
+        if granted is None or granted.field != v.FIELD_ALTERNATE:
+            return self._gap(buffer.sequence)
+        partial = self._partial
+        if partial is not None and partial[0] == buffer.sequence and partial[1] != buffer.field:
+            self._partial = None
+            return 0
+        if partial is not None:
+            if self.settings.deinterlace == "weave":
+                self._lost += 1
+                self._count_lost(1)
+            else:
+                extra = self._stats.extra
+                extra["dropped_fields"] = extra.get("dropped_fields", 0) + 1
+        self._partial = (buffer.sequence, buffer.field)
+        return self._gap(buffer.sequence)
+
     def _pair(self, buffer: CapturedBuffer, image: np.ndarray, eof: int, start: int,
               error: bool, gap: int) -> list[VideoFrame]:
         pending = self._pending
         if pending is None or pending.sequence != buffer.sequence \
                 or pending.parity == buffer.field:
-            self._pending = _Pending(buffer.sequence, buffer.field, image, start, error, gap)
+            # keep our own copy: a view into the buffer is refilled once requeued
+            own = image if image.flags.owndata else image.copy()
+            self._pending = _Pending(buffer.sequence, buffer.field, own, start, error, gap)
             return []
         self._pending = None
         top, bottom = ((pending.image, image) if pending.parity == v.FIELD_TOP
                        else (image, pending.image))
         frame = convert.weave(top, bottom)
         return [self._frame(frame, "frame", min(pending.eof_ns, start), eof, buffer.sequence,
-                            pending.gap, error or pending.error, rows=2, row_offset=0.0)]
+                            pending.gap, error or pending.error)]
 
     def _field_frame(self, image: np.ndarray, parity: int, start: int, eof: int,
                      sequence: int, gap: int, error: bool) -> VideoFrame:
         name = "top" if parity == v.FIELD_TOP else "bottom"
         if self.settings.deinterlace == "bob":
-            frame = convert.bob(image, name)
-            return self._frame(frame, name, start, eof, sequence, gap, error, rows=2,
-                               row_offset=0.0)
+            return self._frame(convert.bob(image, name), name, start, eof, sequence, gap, error)
         # one field: row i is frame row 2i (top) or 2i + 1 (bottom)
-        return self._frame(image, name, start, eof, sequence, gap, error, rows=1,
-                           row_offset=0.0 if name == "top" else 1.0)
+        return self._frame(image, name, start, eof, sequence, gap, error, raw_field=name)
 
     def _convert(self, plane: np.ndarray) -> np.ndarray:
         """Pixel format to the published encoding. The decoder's studio-range luma (black 16,
@@ -382,33 +450,29 @@ class FramegrabberSession:
         return convert.studio_to_full(image) if s.encoding == "mono8" else image
 
     def _frame(self, image: np.ndarray, field_name: str, start: int, eof: int, sequence: int,
-               gap: int, error: bool, rows: int, row_offset: float) -> VideoFrame:
+               gap: int, error: bool, raw_field: str | None = None) -> VideoFrame:
+        """Resample, own the pixels, and attach the intrinsics of the image as published
+        (:func:`drivers.video.geometry.intrinsics`; a raw field's rows are two lines apart)."""
         s = self.settings
-        granted = self.status.granted
-        assert granted is not None
-        aspect = self.status.pixelaspect
-        width = granted.width
-        window = self._window(granted, aspect)
-        # sample k is the signal at one instant: the picture's centre is first + width / 2
-        cx = (window[0] + window[1] / 2) if window else (width - 1) / 2
+        aspect = self._aspect
+        cx = None if self._window_px is None else self._window_px[0] + self._window_px[1] / 2
         if self._resampler is not None:
             image = self._resampler.apply(image)
             aspect = self._resampler.output_pixel_aspect
             cx = self._resampler.window_centre
-        elif s.encoding == "yuv422":
+        elif not image.flags.owndata:
             image = np.array(image)   # a view of the buffer: own it before the requeue
         lines = s.video_standard.active_lines_per_frame
-        fy_frame = s.focal_length_mm * lines / s.sensor_height_mm
-        # output column c sits at input sample coordinate x_offset + c / x_scale
-        fx = fy_frame * float(aspect)     # a pixel y/x high-to-wide sees y/x as far across
-        cy_frame = (lines - 1) / 2
-        if rows == 2:
-            fy, cy = fy_frame, cy_frame
-        else:
-            fy, cy = fy_frame / 2, (cy_frame - row_offset) / 2
-        intrinsics = Intrinsics(fx, fy, cx, cy, tuple(s.distortion))
-        return VideoFrame(image, s.encoding, start, eof, sequence, gap, field_name, error,
-                          intrinsics, aspect)
+        if raw_field is not None:
+            lines //= 2
+            aspect *= 2
+        width = image.shape[1] // (2 if self._published.startswith("yuv422") else 1)
+        fx, fy, cx, cy = geometry.intrinsics(s.focal_length_mm, s.sensor_height_mm, lines,
+                                             width, image.shape[0], aspect, cx,
+                                             field=raw_field)
+        return VideoFrame(image, self._published, start, eof, sequence, gap, field_name,
+                          error, Intrinsics(fx, fy, cx, cy, tuple(s.distortion)), aspect,
+                          self.status.dropped)
 
     # --- teardown ----------------------------------------------------------------------------
     def close(self) -> None:

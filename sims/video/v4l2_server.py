@@ -103,6 +103,7 @@ class GrabberDevice:
         self._reset_streaming()
 
     def _reset_streaming(self) -> None:
+        self.generation = getattr(self, "generation", 0) + 1   # buffers and stream identity
         self.streaming = False
         self.count = 0
         self.length = 0
@@ -199,12 +200,14 @@ class GrabberDevice:
                 raise _Errno("EINVAL", "no buffers")
             if not self.streaming:
                 self.streaming = True
+                self.generation += 1
                 self.t0_ns = time.monotonic_ns()
                 self.next_frame = 0
                 self.sequence = 0
             return {}, None
         if op == "streamoff":
             self.streaming = False
+            self.generation += 1
             self.queued.clear()
             return {}, None
         raise _Errno("ENOTTY", f"unknown request {op!r}")
@@ -274,11 +277,11 @@ class GrabberDevice:
         half = self.exposure_s / 2
         t_first = self.world_time(start_ns - round(half * 1e9))
         t_second = self.world_time(start_ns + field_ns - round(half * 1e9))
-        fmt = self.fmt
+        fmt, generation = self.fmt, self.generation
         # rendering runs beside the request loop (the kernel answers QBUF while DMA runs)
         fields = compute(lambda: self.producer.fields(n, t_first, t_second, fmt))
-        if self.memory is None or not self.streaming or first >= self.count:
-            return          # streaming stopped, or the buffers went, while rendering
+        if self.generation != generation:
+            return          # streaming stopped, or the buffers changed, while rendering
         flags = v.BUF_FLAG_TIMESTAMP_MONOTONIC | v.BUF_FLAG_TSTAMP_SRC_EOF
         if self._was_unlocked:
             flags |= v.BUF_FLAG_ERROR
@@ -289,9 +292,14 @@ class GrabberDevice:
             return
         top_first = self.signal_standard.top_field_first
         parity = (v.FIELD_TOP, v.FIELD_BOTTOM) if top_first else (v.FIELD_BOTTOM, v.FIELD_TOP)
+
+        def due(mono_ns: int) -> bool:
+            """Wait for ``mono_ns``; True if the same stream still runs then."""
+            return wait_until(mono_ns) and self.generation == generation
+
         if alternate:
             self._fill(first, fields[0])
-            if not wait_until(start_ns + field_ns):
+            if not due(start_ns + field_ns):
                 return
             send(self._event(first, fields[0].nbytes, sequence, start_ns + field_ns, flags,
                              parity[0]))
@@ -300,13 +308,13 @@ class GrabberDevice:
                 self.counters.dropped += 1
                 return
             self._fill(second, fields[1])
-            if wait_until(start_ns + frame_ns):
+            if due(start_ns + frame_ns):
                 send(self._event(second, fields[1].nbytes, sequence, start_ns + frame_ns,
                                  flags, parity[1]))
             return
         layout = self._layout(fields, parity)
         self._fill(first, layout)
-        if wait_until(start_ns + frame_ns):
+        if due(start_ns + frame_ns):
             send(self._event(first, layout.nbytes, sequence, start_ns + frame_ns, flags,
                              self.fmt.field))
 
@@ -413,10 +421,10 @@ class GrabberServer(threading.Thread):
         self.call_soon(plug)
 
     def run(self) -> None:
-        warm_up = getattr(self.device.producer, "warm_up", None)
-        if warm_up is not None:      # textures and rays once, before anyone streams
-            self._compute(warm_up)
         try:
+            warm_up = getattr(self.device.producer, "warm_up", None)
+            if warm_up is not None:      # textures and rays once, before anyone streams
+                self._compute(warm_up)
             while not self.stop_event.is_set():
                 self._run_commands()
                 due = self.device.next_event_ns()
@@ -431,10 +439,16 @@ class GrabberServer(threading.Thread):
         finally:
             for sock in list(self._clients):
                 self._drop_client(sock)
-            self._unbind()
-            self._pool.shutdown(wait=True)
+            self._release()
+
+    def _release(self) -> None:
+        """Close the node, the render thread and the wake pipe (once)."""
+        self._unbind()
+        self._pool.shutdown(wait=True)
+        if self._wake_r >= 0:
             os.close(self._wake_r)
             os.close(self._wake_w)
+            self._wake_r = self._wake_w = -1
 
     def _run_commands(self) -> None:
         if self._replug_at is not None and time.monotonic() >= self._replug_at:
@@ -537,4 +551,4 @@ class GrabberServer(threading.Thread):
         if self.is_alive():
             self.join(timeout=5)
         else:
-            self._unbind()
+            self._release()

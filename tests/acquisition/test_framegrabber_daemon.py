@@ -38,6 +38,7 @@ def test_images_and_camera_info_stream_from_the_twin(tmp_path, daemon_and_client
     images = Collector(client, f"{key}/image", messages.IMAGE)
     infos = Collector(client, f"{key}/camera_info", messages.CAMERA_INFO)
     seqs = Attachments(client, f"{key}/image")
+    frames = Collector(client, f"{key}/frame_info", messages.FRAME_INFO)
     wait_for(lambda: len(images.snapshot()) >= 10 and len(infos.snapshot()) >= 10, 20,
              "images and camera infos")
     image = images.snapshot()[-1]
@@ -56,8 +57,19 @@ def test_images_and_camera_info_stream_from_the_twin(tmp_path, daemon_and_client
     assert seqs.seqs == list(range(seqs.seqs[0], seqs.seqs[0] + len(seqs.seqs)))
     snap = {d["name"]: d for d in daemon.status()["devices"]}["cam"]
     assert snap["state"] == "STREAMING" and snap["pixel_aspect"] == "1/1"
-    # the stamp is the start of exposure: about 40 ms + the exposure before the frame's end
     assert snap["field"] == "frame"
+    # the stamp is the start of exposure: a frame (40 ms) and the exposure (20 ms) before the
+    # driver's end-of-frame stamp; V4L2's sequence advances by one plus the gap
+    wait_for(lambda: len(frames.snapshot()) >= 10, 10, "frame infos")
+    infos = frames.snapshot()
+    for f in infos:
+        eof = f.end_of_frame.sec * 10**9 + f.end_of_frame.nanosec
+        assert eof - messages.stamp_ns(f.header) == 60_000_000
+        assert f.field == "frame" and f.pixel_aspect == 1.0
+    # (>=: the bus itself may drop a message under load; congestion control is DROP)
+    for a, b in zip(infos, infos[1:], strict=False):
+        assert b.sequence >= a.sequence + 1 + b.gap
+        assert b.dropped_total >= a.dropped_total + b.gap
 
 
 def test_fields_at_50_hz_and_yuv422_untouched(tmp_path, daemon_and_client):
@@ -68,8 +80,9 @@ def test_fields_at_50_hz_and_yuv422_untouched(tmp_path, daemon_and_client):
     images = Collector(client, f"{cfg.bus.prefix}/framegrabber/cam50/image", messages.IMAGE)
     wait_for(lambda: len(images.snapshot()) >= 10, 20, "field images")
     got = images.snapshot()
-    assert {(m.width, m.height, m.encoding, m.step) for m in got} == {(720, 288, "yuv422",
-                                                                       1440)}
+    # untouched YUYV: ROS calls it yuv422_yuy2 (its yuv422 is UYVY)
+    assert {(m.width, m.height, m.encoding, m.step) for m in got} == {
+        (720, 288, "yuv422_yuy2", 1440)}
     stamps = sorted(messages.stamp_ns(m.header) for m in got)
     assert np.median(np.diff(stamps)) == pytest.approx(20e6, abs=2e6)
     chroma = np.asarray(got[-1].data).reshape(288, 1440)[:, 1::2]

@@ -236,3 +236,149 @@ def test_loss_of_signal_times_out_then_the_error_flag_marks_relock(device):
         session.close()
     assert any(f.error for f in frames)
     assert session.status.error_frames >= 1
+
+
+class ScriptedSource:
+    """A FrameSource that hands out the buffers a test scripts (for driver behaviours the
+    twin does not show: SOE stamps, scaling grabbers, short buffers, lost fields)."""
+
+    def __init__(self, fmt, crop, buffers) -> None:
+        self.fmt, self.crop, self.buffers = fmt, crop, list(buffers)
+        self.requeued = 0
+
+    def open(self):
+        from drivers.video.source import DeviceInfo
+        return DeviceInfo("scripted", "scripted grabber", "test", ("Composite0",), True)
+
+    def set_input(self, index): ...
+    def set_standard(self, std_id): ...
+
+    def query_standard(self):
+        return 0xFF
+
+    def set_format(self, request):
+        return self.fmt
+
+    def crop_capability(self):
+        return self.crop
+
+    def start(self, buffers):
+        return buffers
+
+    def dequeue(self, timeout_s):
+        return self.buffers.pop(0) if self.buffers else None
+
+    def requeue(self, buffer):
+        self.requeued += 1
+
+    def stop(self): ...
+    def close(self): ...
+
+
+def _buffer(index, sequence, ts_ns, field, data, flags=None):
+    from drivers.video import source as v
+    if flags is None:
+        flags = v.BUF_FLAG_TIMESTAMP_MONOTONIC | v.BUF_FLAG_TSTAMP_SRC_EOF
+    return v.CapturedBuffer(index, memoryview(data), len(data), sequence, ts_ns, flags, field)
+
+
+def _scripted(fmt, crop, buffers, **settings):
+    source = ScriptedSource(fmt, crop, buffers)
+    session = FramegrabberSession(lambda: source, GrabberSettings(exposure_s=EXPOSURE_S,
+                                                                  **settings),
+                                  "cam", threading.Event())
+    session.open()
+    out = []
+    for _ in range(len(source.buffers) + 1):
+        out.extend(m.value for m in session.poll())
+    session.close()
+    return out, session
+
+
+def _pal_crop(width=720, aspect=Fraction(54, 59)):
+    from drivers.video.source import CropCapability, Rect
+    return CropCapability(Rect(0, 0, width, 576), Rect(0, 0, width, 576), aspect)
+
+
+def test_soe_stamps_are_the_start_of_exposure_itself():
+    from drivers.video import source as v
+    fmt = v.CaptureFormat(720, 576, "GREY", v.FIELD_INTERLACED, 720, 720 * 576)
+    soe = v.BUF_FLAG_TIMESTAMP_MONOTONIC | v.BUF_FLAG_TSTAMP_SRC_SOE
+    t = 10**12
+    frames, _ = _scripted(fmt, _pal_crop(), [_buffer(0, 0, t, v.FIELD_INTERLACED,
+                                                     bytes(720 * 576), soe)],
+                          square_pixels="none", deinterlace="fields")
+    assert [(f.field, f.stamp_mono_ns - t) for f in frames] == [("top", 0),
+                                                                 ("bottom", 20_000_000)]
+
+
+def test_a_scaling_grabber_changes_the_pixel_aspect():
+    """bttv: a 4 fsc line (CROPCAP 1135/944 over 922 samples) scaled to 768: the pixels'
+    aspect is CROPCAP's times the scale, and crop702 has no known window for it."""
+    from drivers.video import source as v
+    from drivers.video.source import CropCapability, Rect
+    crop = CropCapability(Rect(0, 0, 922, 576), Rect(0, 0, 922, 576), Fraction(1135, 944))
+    fmt = v.CaptureFormat(768, 576, "GREY", v.FIELD_INTERLACED, 768, 768 * 576)
+    buf = [_buffer(0, 0, 10**12, v.FIELD_INTERLACED, bytes(768 * 576))]
+    frames, _ = _scripted(fmt, crop, buf, width=768, square_pixels="none")
+    assert frames[0].pixel_aspect == Fraction(1135, 944) * Fraction(768, 922)
+    k = frames[0].intrinsics
+    assert k.fx / k.fy == pytest.approx(float(Fraction(1135, 944) * Fraction(768, 922)))
+    with pytest.raises(FormatRefused, match="stretch or none"):
+        _scripted(fmt, crop, buf, width=768, square_pixels="crop702")
+    stretched, _ = _scripted(fmt, crop, buf, width=768, square_pixels="stretch")
+    assert stretched[0].pixel_aspect == 1
+    tall = v.CaptureFormat(720, 480, "GREY", v.FIELD_INTERLACED, 720, 720 * 480)
+    with pytest.raises(FormatRefused, match="480 lines granted"):
+        _scripted(tall, _pal_crop(), [], square_pixels="none")
+
+
+def test_short_buffers_are_counted_and_skipped():
+    from drivers.video import source as v
+    fmt = v.CaptureFormat(720, 576, "GREY", v.FIELD_INTERLACED, 720, 720 * 576)
+    bufs = [_buffer(0, 0, 10**12, v.FIELD_INTERLACED, bytes(1000)),
+            _buffer(1, 1, 10**12 + 40_000_000, v.FIELD_INTERLACED, bytes(720 * 576))]
+    frames, session = _scripted(fmt, _pal_crop(), bufs, square_pixels="none")
+    assert [f.sequence for f in frames] == [1]
+    assert session.stats("cam").extra["short_buffers"] == 1
+
+
+def test_a_lost_alternate_partner_is_a_dropped_frame_when_weaving():
+    from drivers.video import source as v
+    fmt = v.CaptureFormat(720, 288, "GREY", v.FIELD_ALTERNATE, 720, 720 * 288)
+    t = 10**12
+    field = bytes(720 * 288)
+    bufs = [_buffer(0, 0, t + 20_000_000, v.FIELD_TOP, field),
+            _buffer(1, 0, t + 40_000_000, v.FIELD_BOTTOM, field),
+            _buffer(2, 1, t + 60_000_000, v.FIELD_TOP, field),        # its bottom is lost
+            _buffer(3, 2, t + 100_000_000, v.FIELD_TOP, field),
+            _buffer(4, 2, t + 120_000_000, v.FIELD_BOTTOM, field)]
+    frames, session = _scripted(fmt, _pal_crop(), bufs, field="alternate",
+                                square_pixels="none")
+    assert [(f.sequence, f.gap) for f in frames] == [(0, 0), (2, 1)]
+    assert session.status.dropped == 1
+
+
+def test_untouched_yuv_keeps_ros_names_and_field_geometry_is_absolute():
+    from drivers.video import source as v
+    for fourcc, name in (("YUYV", "yuv422_yuy2"), ("UYVY", "yuv422")):
+        fmt = v.CaptureFormat(720, 576, fourcc, v.FIELD_INTERLACED, 1440, 1440 * 576)
+        bufs = [_buffer(0, 0, 10**12, v.FIELD_INTERLACED, bytes(1440 * 576))]
+        frames, _ = _scripted(fmt, _pal_crop(), bufs, fourcc=fourcc, encoding="yuv422",
+                              square_pixels="none", deinterlace="fields")
+        top, bottom = frames
+        assert top.encoding == name and top.width == 720 and top.image.shape == (288, 1440)
+        # a raw field: half the lines, pixels twice as tall; rows 2i (top), 2i + 1 (bottom)
+        assert top.intrinsics.fy == pytest.approx(6.0 * 288 / 4.8)
+        assert top.intrinsics.fx == pytest.approx(6.0 * 576 / 4.8 * 54 / 59)
+        assert (top.intrinsics.cy, bottom.intrinsics.cy) == (143.75, 143.25)
+        assert top.pixel_aspect == Fraction(108, 59)
+
+
+def test_crop704_is_the_mpeg_convention():
+    from drivers.video import source as v
+    fmt = v.CaptureFormat(720, 576, "GREY", v.FIELD_INTERLACED, 720, 720 * 576)
+    bufs = [_buffer(0, 0, 10**12, v.FIELD_INTERLACED, bytes(720 * 576))]
+    frames, _ = _scripted(fmt, _pal_crop(), bufs, square_pixels="crop704")
+    assert frames[0].image.shape == (576, 768)
+    assert frames[0].pixel_aspect == Fraction(54, 59) * Fraction(12, 11)

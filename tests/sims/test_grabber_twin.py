@@ -147,10 +147,15 @@ def test_moving_robot_combs_a_woven_frame_but_not_its_fields(tmp_path):
         twin.close()
     image = frames[0].image.astype(np.float64)
     top, bottom = image[0::2], image[1::2]
-    # 20 ms at 1 m/s sideways: the fields are shifted against each other
-    comb = np.abs(top - bottom).mean()
+    # 20 ms at 1 m/s sideways: the fields are shifted against each other (combing), while
+    # within one field, neighbouring lines (one instant) agree
+    comb = np.abs(top[:-1] - bottom[:-1]).mean()
     within = np.abs(top[1:] - top[:-1]).mean()
     assert comb > 2 * within
+    # and each field is one instant: shifting the bottom field back by the pan realigns it
+    shift = round(720 * 0.02 / WALL_X * 1.0)   # fx ~ 720 px, 2 cm at 2 m
+    realigned = np.abs(top[:-1, 40:-40] - np.roll(bottom[:-1], -shift, axis=1)[:, 40:-40])
+    assert realigned.mean() < 0.5 * comb
 
 
 def test_faults_silence_and_noise(tmp_path):
