@@ -230,7 +230,7 @@ def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generat
     if gain is not None:
         g = gain[row_index]
         out *= g[..., None] if out.ndim == 3 else g
-    if traits.smear:
+    if traits.smear and out.max() > 1.0:        # nothing saturates: no smear to add
         excess = np.maximum(out - 1.0, 0.0)
         below = np.cumsum(excess[::-1], axis=0)[::-1] - excess  # summed excess further down
         np.minimum(out, 1.0, out=out)

@@ -90,8 +90,9 @@ class CameraProducer:
 
     # --- photo sites ---------------------------------------------------------------------
     def sites(self, t_first: float, t_second: float) -> np.ndarray:
-        """The sensor image of one frame, float32 (lines, sites, 3): each field's lines
-        rendered at its own instant (PAL: the top field, even rows, first)."""
+        """The sensor image of one frame: each field's lines rendered at its own instant
+        (PAL: the top field, even rows, first); float32 (lines, sites, 3) for a colour camera,
+        (lines, sites) luma for a monochrome one (its traits apply to the one plane)."""
         rows = self.camera.sensor.sites_v
         image = np.empty((rows, self.camera.sensor.sites_h, 3), np.float32)
         top_t, bottom_t = ((t_first, t_second) if self.standard.top_field_first
@@ -100,6 +101,8 @@ class CameraProducer:
                                          rows=slice(0, None, 2))
         image[1::2] = self.camera.render(self.world, self.appearance, bottom_t,
                                          rows=slice(1, None, 2))
+        if not self.spec.colour:
+            image = image @ LUMA
         return apply_traits(image, self.traits, self.rng)
 
     def warm_up(self) -> None:
@@ -118,8 +121,8 @@ class CameraProducer:
             return self._fast(sites, fmt)
 
     def _fast(self, sites: np.ndarray, fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray]:
-        colour = self.spec.colour and fmt.fourcc != "GREY"
-        values = sites if colour else sites @ LUMA
+        colour = sites.ndim == 3 and fmt.fourcc != "GREY"
+        values = sites if colour or sites.ndim == 2 else sites @ LUMA
         samples = fastpath.sample_sites(values, self.standard, self.scheme)
         if self.signal_snr_db is not None:
             sigma = 10 ** (-self.signal_snr_db / 20)
@@ -140,7 +143,7 @@ class CameraProducer:
                                         jitter_ns=self.spec.jitter_ns,
                                         seed=int(self.rng.integers(1 << 31)))
         self._encoder.snr_db = self.signal_snr_db
-        signal = self._encoder.encode_frame(sites @ LUMA)
+        signal = self._encoder.encode_frame(sites if sites.ndim == 2 else sites @ LUMA)
         got = self._digitizer.feed(signal)
         fields = {f.parity: f for f in got if f.locked}
         self.lost_fields += sum(1 for f in got if not f.locked)
