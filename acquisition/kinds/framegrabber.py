@@ -103,6 +103,11 @@ KEYS = (
     Key("twin_smear", (bool,), True, "twin only: bright columns under saturated sites"),
     Key("twin_drift_ppm", (float,), 0.0, "twin only, analog: source line-rate error [ppm] "
         "(a video recorder: hundreds)", schema.in_range(-5000.0, 5000.0)),
+    Key("fixed_mount", (bool,), False,
+        "twin only: `mount` is a pose in the world (a wall camera), not on the robot"),
+    Key("twin_scenario", (str,), "none",
+        "twin only: none, or security (people and a mouse cross the room, the lights go off "
+        "and drift: sims.video.intruders; needs fixed_mount)", schema.one_of("none", "security")),
     Key("twin_jitter_ns", (float,), 0.0, "twin only, analog: sampling jitter [ns rms]",
         schema.in_range(0.0, 100.0)),
 )
@@ -157,6 +162,9 @@ class FramegrabberKind:
             if device.twin and abs(q["pitch_deg"]) + half_fov >= 89.0:
                 refuse("pitch_deg", f"pitch {q['pitch_deg']} deg with a {half_fov:.0f} deg "
                        "half field of view looks past the vertical")
+            if q["twin_scenario"] != "none" and not q["fixed_mount"]:
+                refuse("twin_scenario", "the scripted scene is for a fixed camera: set "
+                       "fixed_mount = true")
             if device.twin and q["standard"] != "pal":
                 refuse("standard", "the twin is a CCIR 625/50 camera")
 
@@ -234,7 +242,8 @@ class FramegrabberKind:
             path=q["twin_path"], colour=q["twin_colour"],
             snr_db=q["twin_snr_db"] or None, prnu=q["twin_prnu"], defects=q["twin_defects"],
             smear=q["twin_smear"], drift_ppm=q["twin_drift_ppm"],
-            jitter_ns=q["twin_jitter_ns"], exposure_s=q["exposure_s"])
+            jitter_ns=q["twin_jitter_ns"], exposure_s=q["exposure_s"],
+            fixed=q["fixed_mount"], scenario=q["twin_scenario"])
         twin = GrabberTwin(device.name, path, spec, ctx.world, ctx.clock, seed=ctx.seed)
         return TwinHandle((device.name,), SCHEME + path, twin)
 

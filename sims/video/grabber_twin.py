@@ -21,6 +21,7 @@ away); a consumer too slow to requeue buffers gets dropped frames and sequence g
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from drivers.video.standards import PAL, scheme_for
 from sims.serial_twin import SimClock
 from sims.video import fastpath
 from sims.video.camera import CameraModel, Lens, SensorGeometry, SensorTraits, apply_traits
+from sims.video.intruders import Scenario, paint_movers, room_range, security_scenario
 from sims.video.scene import Appearance, default_appearance
 from sims.video.v4l2_server import GrabberDevice, GrabberServer
 from sims.world import Pose2D, World
@@ -61,6 +63,8 @@ class CameraSpec:
     drift_ppm: float = 0.0
     jitter_ns: float = 0.0
     exposure_s: float = 0.02
+    fixed: bool = False       # the mount is a pose in the world (a wall camera), not the robot's
+    scenario: str = "none"    # "security": people, a mouse and the lights (sims.video.intruders)
 
 
 class CameraProducer:
@@ -69,8 +73,12 @@ class CameraProducer:
     def __init__(self, spec: CameraSpec, world: World, appearance: Appearance | None = None,
                  seed: int = 0) -> None:
         self.spec = spec
-        self.world = world
+        self.world: Any = _FixedView(world) if spec.fixed else world
         self.appearance = appearance or default_appearance(world)
+        self.scenario: Scenario | None = None
+        if spec.scenario == "security":
+            self.scenario = security_scenario(world)
+            self.appearance = dataclasses.replace(self.appearance, lights=self.scenario.lights)
         self.standard = PAL
         self.scheme = scheme_for(PAL, spec.sampling)
         k1, k2, p1, p2, k3 = spec.distortion
@@ -87,6 +95,57 @@ class CameraProducer:
         self._digitizer: Any = None
         self.lost_fields = 0
         self.lock = threading.Lock()
+        self._rays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._static: np.ndarray | None = None
+
+    def _scene_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(world rays (rows, cols, 3), optical centre, room hit parameter) of a fixed
+        camera, once: what the movers are painted against."""
+        if self._rays is None:
+            cam = self.camera
+            rows, cols = cam.sensor.shape
+            cx, cy = cam.principal_point
+            xd, yd = np.meshgrid((np.arange(cols) - cx) / cam.fx, (np.arange(rows) - cy) / cam.fy)
+            x, y, _ok = cam.lens.undistort(xd, yd)
+            rot, tvec = cam.world_to_camera(self.world, 0.0)
+            rays = np.stack([x, y, np.ones_like(x)], axis=-1) @ rot   # R^T d, row vectors
+            centre = -rot.T @ tvec
+            reach = room_range(self.world, rays, centre, self.appearance.wall_height_m)
+            self._rays = (rays, centre, reach)
+        return self._rays
+
+    def _static_view(self) -> np.ndarray:
+        """What a fixed camera sees of the static room under unit light, rendered once."""
+        if self._static is None:
+            steady = dataclasses.replace(self.appearance, lights=lambda t: 1.0)
+            self._static = self.camera.render(self.world, steady, 0.0)
+        return self._static
+
+    def _paint(self, image: np.ndarray, rows: slice, t: float) -> None:
+        """Paint the scenario's movers into one field's sites, each only within the box of
+        sites its corners project to (a person covers a few percent of the view)."""
+        if self.scenario is None:
+            return
+        rays, centre, reach = self._scene_rays()
+        tp = t % self.scenario.period_s
+        gain = self.scenario.lights(t)
+        field_rows = np.arange(self.camera.sensor.sites_v)[rows]
+        for mover in self.scenario.active(t):
+            faces = mover.faces(tp)
+            corners = np.array([(x, y, z) for x, y in faces[:, :2] for z in (0.0, mover.height_m)])
+            u, w = self.camera.project(self.world, corners, t)
+            if not (np.all(np.isfinite(u)) and np.all(np.isfinite(w))):
+                c0, c1, r0, r1 = 0, image.shape[1], 0, image.shape[0]
+            else:
+                c0 = max(0, int(u.min()) - 2)
+                c1 = min(image.shape[1], int(u.max()) + 3)
+                r0 = int(np.searchsorted(field_rows, w.min() - 2))
+                r1 = int(np.searchsorted(field_rows, w.max() + 3))
+            if c0 >= c1 or r0 >= r1:
+                continue
+            box = (slice(r0, r1), slice(c0, c1))
+            paint_movers(image[box], rays[rows][box], centre, reach[rows][box], [mover], tp,
+                         gain)
 
     # --- photo sites ---------------------------------------------------------------------
     def sites(self, t_first: float, t_second: float) -> np.ndarray:
@@ -97,10 +156,12 @@ class CameraProducer:
         image = np.empty((rows, self.camera.sensor.sites_h, 3), np.float32)
         top_t, bottom_t = ((t_first, t_second) if self.standard.top_field_first
                            else (t_second, t_first))
-        image[0::2] = self.camera.render(self.world, self.appearance, top_t,
-                                         rows=slice(0, None, 2))
-        image[1::2] = self.camera.render(self.world, self.appearance, bottom_t,
-                                         rows=slice(1, None, 2))
+        for rows, t in ((slice(0, None, 2), top_t), (slice(1, None, 2), bottom_t)):
+            if self.spec.fixed:      # a wall camera in a static room: the lights scale it
+                image[rows] = self._static_view()[rows] * np.float32(self.appearance.lights(t))
+            else:
+                image[rows] = self.camera.render(self.world, self.appearance, t, rows=rows)
+            self._paint(image[rows], rows, t)     # a strided view: painted in place
         if not self.spec.colour:
             image = image @ LUMA
         return apply_traits(image, self.traits, self.rng)
@@ -183,6 +244,20 @@ class CameraProducer:
         return out
 
 
+class _FixedView:
+    """The world as a camera fixed in it sees it: the same scene, the mount taken as a world
+    pose (the robot's motion does not move it)."""
+
+    def __init__(self, world: World) -> None:
+        self._world = world
+
+    def sensor_pose(self, mount: Pose2D, t: float) -> Pose2D:
+        return mount
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._world, name)
+
+
 def _swap_uyvy(yuyv: np.ndarray) -> np.ndarray:
     out = np.empty_like(yuyv)
     out[:, 0::2], out[:, 1::2] = yuyv[:, 1::2], yuyv[:, 0::2]
@@ -199,7 +274,8 @@ class GrabberTwin:
         self.producer = CameraProducer(spec, world, appearance, seed)
         self.device = GrabberDevice(self.producer, self.producer.scheme, PAL,
                                     exposure_s=spec.exposure_s,
-                                    world_time=clock.world_time)
+                                    world_time=clock.world_time,
+                                    epoch_ns=clock.start_mono_ns)   # genlocked cameras
         self.server = GrabberServer(path, self.device)
 
     def start(self) -> None:

@@ -20,7 +20,9 @@ behaves as a vb2 video decoder driver does:
   locks again carries ``V4L2_BUF_FLAG_ERROR``.
 
 Timing of frame ``n`` (PAL, older field first): its first field is transmitted during
-``[t0 + n F, t0 + n F + F/2)`` and its second during the next half frame, ``F`` = 40 ms.
+``[t0 + n F, t0 + n F + F/2)`` (``t0`` on a grid shared by all cameras of one simulation when
+genlocked, so a stereo pair exposes together) and its second during the next half frame,
+``F`` = 40 ms.
 The producer renders field ``k`` at the middle of its exposure, ``T_k - exposure_s / 2``
 where ``T_k`` is the start of the field's transmission (a frame-transfer CCD moves the
 charge at the vertical retrace; the exposure ends there).
@@ -86,8 +88,10 @@ class GrabberDevice:
     def __init__(self, producer: FrameProducer, scheme: SamplingScheme,
                  standard: VideoStandard = PAL, exposure_s: float | None = None,
                  inputs: tuple[str, ...] = ("Composite0", "S-Video0"),
-                 world_time: Callable[[int], float] | None = None) -> None:
+                 world_time: Callable[[int], float] | None = None,
+                 epoch_ns: int | None = None) -> None:
         self.producer = producer
+        self.epoch_ns = epoch_ns    # genlock: frames start on this grid (None: at STREAMON)
         self.scheme = scheme
         self.signal_standard = standard
         self.exposure_s = standard.field_s if exposure_s is None else exposure_s
@@ -201,7 +205,7 @@ class GrabberDevice:
             if not self.streaming:
                 self.streaming = True
                 self.generation += 1
-                self.t0_ns = time.monotonic_ns()
+                self.t0_ns = self._frame_grid(time.monotonic_ns())
                 self.next_frame = 0
                 self.sequence = 0
             return {}, None
@@ -234,6 +238,14 @@ class GrabberDevice:
         self._reset_streaming()
 
     # --- the frame clock -------------------------------------------------------------------
+    def _frame_grid(self, now_ns: int) -> int:
+        """The first frame start at or after ``now_ns``: on the shared grid when genlocked
+        (cameras of one robot, a stereo pair, share the sync generator), else now."""
+        if self.epoch_ns is None:
+            return now_ns
+        frame_ns = round(self.frame_s() * 1e9)
+        return self.epoch_ns + -(-(now_ns - self.epoch_ns) // frame_ns) * frame_ns
+
     def frame_s(self) -> float:
         return self.signal_standard.frame_s
 

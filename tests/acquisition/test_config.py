@@ -71,7 +71,7 @@ def test_defaults_keep_the_bus_on_loopback(tmp_path):
 
 def test_the_built_in_robot_is_all_twins():
     config = load_default()
-    assert len(config.devices) == 15
+    assert len(config.devices) == 17
     assert {d.kind for d in config.devices} == {"maxbotix", "srf02", "sick_lms", "psd",
                                                 "ir_ranger", "can_encoder", "canopen_encoder",
                                                 "framegrabber"}
