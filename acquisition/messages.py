@@ -124,6 +124,43 @@ bool error
 builtin_interfaces/Time end_of_frame
 float64 pixel_aspect
 """,
+    # the intruder detector's verdict on one frame of a fixed camera (8.7)
+    "percept_msgs/msg/IntruderAlarm": """
+std_msgs/Header header
+bool alarm
+float64 changed_area_px
+float64 min_area_px
+int32 x
+int32 y
+int32 width
+int32 height
+float64 illumination_gain
+""",
+    "percept_msgs/msg/LandmarkDetection": """
+string name
+float64 x
+float64 y
+float64 score
+""",
+    # colour landmarks found by histogram intersection (8.7.2), positions in image pixels
+    "percept_msgs/msg/LandmarkDetections": """
+std_msgs/Header header
+percept_msgs/LandmarkDetection[] detections
+""",
+    # sparse optic flow [px/frame] on a grid, its focus of expansion [px] and time to contact
+    "percept_msgs/msg/OpticFlow": """
+std_msgs/Header header
+float32[] x
+float32[] y
+float32[] vx
+float32[] vy
+uint8[] valid
+float64 frame_interval
+float64 foe_x
+float64 foe_y
+float64 time_to_contact
+uint32 vectors_used
+""",
 }
 
 
@@ -167,6 +204,9 @@ PSD_SPOT = "percept_msgs/msg/PsdSpot"
 ENCODER_STATUS = "percept_msgs/msg/EncoderStatus"
 FRAME_INFO = "percept_msgs/msg/FrameInfo"
 FrameInfo = _T[FRAME_INFO]
+INTRUDER_ALARM = "percept_msgs/msg/IntruderAlarm"
+LANDMARK_DETECTIONS = "percept_msgs/msg/LandmarkDetections"
+OPTIC_FLOW = "percept_msgs/msg/OpticFlow"
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"

@@ -16,6 +16,11 @@ WORKER_KINDS: dict[str, str] = {
     "odometry": "processing.workers.odometry:OdometryWorker",
     "landmark_localisation": "processing.workers.localisation:LocalisationWorker",
     "size_distance": "processing.workers.size_distance:SizeDistanceWorker",
+    "undistort": "processing.workers.undistort:UndistortWorker",
+    "intruder": "processing.workers.intruder:IntruderWorker",
+    "landmarks": "processing.workers.landmarks:LandmarksWorker",
+    "stereo": "processing.workers.stereo:StereoWorker",
+    "flow": "processing.workers.flow:FlowWorker",
 }
 
 

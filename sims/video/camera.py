@@ -552,6 +552,36 @@ class CameraModel:
         gain = float(appearance.lights(t)) / ATLAS_ONE
         return np.multiply(texels, np.float32(gain), dtype=np.float32)
 
+    def depth(self, world: World, appearance: Appearance, t: float,
+              rows: slice | None = None) -> np.ndarray:
+        """Ground-truth depth of :meth:`render`: float32 (n_rows, sites_h), the camera-frame Z
+        [m] (along the optical axis, not the range) of the wall, floor or ceiling point the ray
+        through each site's centre reaches at time ``t`` [s], decided exactly as :meth:`render`
+        decides it (same fan, same interpolation, same wall/floor test). NaN where the site
+        images no ray or the ray meets nothing."""
+        if not 0.0 < self.height_m < appearance.wall_height_m:
+            raise ValueError("the camera must be above the floor and below the ceiling")
+        atlas = atlas_for(world, appearance)
+        sel = slice(None) if rows is None else rows
+        plan = self._plan(atlas, sel)
+        pose = world.sensor_pose(self.mount, t)
+        rng_tab, drng_tab, _, _, _ = self._fan(world, atlas, plan, pose)
+        index, frac = plan.index, plan.frac
+        wall_range = drng_tab[index]
+        wall_range *= frac
+        wall_range += rng_tab[index]
+        q = wall_range * plan.slope_tau
+        wall = (q >= plan.q_lo) & (q <= plan.q_hi)
+        horizontal = np.where(wall, wall_range, np.hypot(plan.gx, plan.gy))
+        # A ray (x, y, 1) in the camera frame runs 1 / (cos(pitch) cos(phi) + sin(pitch) slope)
+        # horizontal metres per metre of Z.
+        rays = self._rays
+        phi, slope, ok = rays.phi[sel], rays.slope[sel], rays.ok[sel]
+        per_z = math.cos(self.pitch_rad) * np.cos(phi) + math.sin(self.pitch_rad) * slope
+        z = horizontal * per_z
+        z[~ok | (horizontal >= 0.5 * _FAR_M)] = np.nan
+        return z.astype(np.float32)
+
     def _plane_maps(self, plan: _Plan, pose: Pose2D, atlas: TextureAtlas
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Atlas (x, y) float32 of every selected site's floor or ceiling hit (clipped to the

@@ -97,6 +97,7 @@ class CameraProducer:
         self.lock = threading.Lock()
         self._rays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._static: np.ndarray | None = None
+        self.painted = {"persons": 0, "small": 0}   # sites the movers covered, last frame
 
     def _scene_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(world rays (rows, cols, 3), optical centre, room hit parameter) of a fixed
@@ -144,8 +145,9 @@ class CameraProducer:
             if c0 >= c1 or r0 >= r1:
                 continue
             box = (slice(r0, r1), slice(c0, c1))
-            paint_movers(image[box], rays[rows][box], centre, reach[rows][box], [mover], tp,
-                         gain)
+            kind = "persons" if mover.person else "small"
+            self.painted[kind] += paint_movers(image[box], rays[rows][box], centre,
+                                               reach[rows][box], [mover], tp, gain)
 
     # --- photo sites ---------------------------------------------------------------------
     def sites(self, t_first: float, t_second: float) -> np.ndarray:
@@ -156,6 +158,7 @@ class CameraProducer:
         image = np.empty((rows, self.camera.sensor.sites_h, 3), np.float32)
         top_t, bottom_t = ((t_first, t_second) if self.standard.top_field_first
                            else (t_second, t_first))
+        self.painted = {"persons": 0, "small": 0}
         for rows, t in ((slice(0, None, 2), top_t), (slice(1, None, 2), bottom_t)):
             if self.spec.fixed:      # a wall camera in a static room: the lights scale it
                 image[rows] = self._static_view()[rows] * np.float32(self.appearance.lights(t))

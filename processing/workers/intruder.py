@@ -1,0 +1,58 @@
+"""``intruder``: the security camera's alarm (section 8.7).
+
+Input: a fixed camera's images (default ``<prefix>/framegrabber/camera_security/image``).
+Each frame (shrunk ``downscale`` times for speed) goes to
+:class:`processing.intruder.IntruderDetector`, which compares it with a slowly learnt
+background after normalising the global illumination (the lights switched off raise no
+alarm) and measures the changed regions. Output ``alarm``
+(``percept_msgs/msg/IntruderAlarm``) every frame: alarm, the largest changed region's area
+[px, full-resolution] and bounding box, the threshold, the illumination gain.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from acquisition import messages, schema
+from acquisition.schema import Key
+from processing import images
+from processing.intruder import IntruderDetector
+from processing.worker import Worker
+from processing.workers.camera_inputs import downscale
+
+
+class IntruderWorker(Worker):
+    kind = "intruder"
+    default_inputs = ("{prefix}/framegrabber/camera_security/image",)
+    keys = (
+        Key("min_area_px", (float,), 2500.0,
+            "smallest changed area [px at full resolution] that is an intruder (a person at "
+            "5 m fills ~8 000 px with a 3.5 mm lens; a mouse ~200)", schema.positive),
+        Key("downscale", (int,), 2, "shrink frames this many times before detecting",
+            schema.in_range(1, 8)),
+        Key("learning_rate", (float,), 0.05, "background update rate per frame",
+            schema.in_range(0.001, 1.0)),
+    )
+
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        scale = self.params["downscale"]
+        self.detector = IntruderDetector(self.params["min_area_px"] / scale ** 2,
+                                         learning_rate=self.params["learning_rate"])
+        self.alarms = 0
+
+    def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        if msgtype != messages.IMAGE:
+            return
+        scale = self.params["downscale"]
+        detection = self.detector.update(downscale(images.to_grey(message), scale))
+        x, y, w, h = (int(v) * scale for v in detection.bbox)
+        if detection.alarm:
+            self.alarms += 1
+            self.tally("alarm")
+        self.publish("alarm", messages.INTRUDER_ALARM, messages.TYPESTORE.types[
+            messages.INTRUDER_ALARM](
+                header=messages.header(stamp_ns, message.header.frame_id),
+                alarm=bool(detection.alarm), changed_area_px=float(detection.area_px) * scale ** 2,
+                min_area_px=float(self.params["min_area_px"]), x=x, y=y, width=w, height=h,
+                illumination_gain=float(detection.gain)), stamp_ns)

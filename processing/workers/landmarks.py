@@ -1,0 +1,102 @@
+"""``landmarks``: coloured landmarks found by Swain and Ballard's colour indexing (8.7.2).
+
+Input: a colour camera's images and camera_info (default ``camera_left``). The model of
+each landmark is the histogram of a patch of its colour as the camera sees it (``landmarks``
+= ``[[name, r, g, b], ...]``, 8-bit image values, with the camera's noise of
+``model_noise``), searched with the weighted histogram intersection over windows of
+``window_px`` at a stride, on frames shrunk ``downscale`` times. Outputs ``detections``
+(``percept_msgs/msg/LandmarkDetections``: name, x, y [px, full resolution], score) and
+``landmark_bearings`` (``percept_msgs/msg/LandmarkBearings``: the bearing [rad, CCW from the
+optical axis] of each found landmark from the camera matrix, for the landmark localisation
+worker).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from acquisition import messages, schema
+from acquisition.schema import Key
+from processing import images
+from processing.camera import undistort_points
+from processing.landmarks import find_landmarks, histogram
+from processing.worker import Worker
+from processing.workers.camera_inputs import CameraInfos, camera_of, downscale
+
+# the posters of sims.video.scene.default_appearance as the built-in camera sees them
+DEFAULT_LANDMARKS = [["red", 204, 13, 13], ["green", 13, 153, 26], ["blue", 13, 26, 179],
+                     ["yellow", 217, 179, 13]]
+
+
+def _landmarks(value: Any) -> str | None:
+    for item in value:
+        if not (isinstance(item, list) and len(item) == 4 and isinstance(item[0], str)
+                and all(isinstance(c, int) and 0 <= c <= 255 for c in item[1:])):
+            return "must be a list of [name, r, g, b] entries (0-255)"
+    return None
+
+
+class LandmarksWorker(Worker):
+    kind = "landmarks"
+    default_inputs = ("{prefix}/framegrabber/camera_left/image",
+                      "{prefix}/framegrabber/camera_left/camera_info")
+    keys = (
+        Key("landmarks", (list,), DEFAULT_LANDMARKS,
+            "landmark colours: [[name, r, g, b], ...] (8-bit, as imaged)", _landmarks),
+        Key("window_px", (list,), [48, 48], "search window [w, h] at full resolution",
+            schema.list_of(int, 2)),
+        Key("downscale", (int,), 2, "shrink frames this many times before searching",
+            schema.in_range(1, 8)),
+        Key("stride", (int,), 2, "window step [px, after downscaling]", schema.in_range(1, 16)),
+        Key("min_score", (float,), 0.3, "weakest match reported", schema.in_range(0.0, 1.0)),
+        Key("model_noise", (float,), 6.0, "spread of the model patch [8-bit levels]",
+            schema.in_range(0.0, 64.0)),
+    )
+
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        self.infos = CameraInfos()
+        rng = np.random.default_rng(0)
+        scale = self.params["downscale"]
+        w, h = (max(4, v // scale) for v in self.params["window_px"])
+        self.models = {}
+        for name, r, g, b in self.params["landmarks"]:
+            patch = np.clip(rng.normal((r, g, b), self.params["model_noise"], (32, 32, 3)),
+                            0, 255).astype(np.uint8)
+            self.models[name] = (histogram(patch), (w, h))
+
+    def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+        if self.infos.offer(key, msgtype, message) or msgtype != messages.IMAGE:
+            return
+        scale = self.params["downscale"]
+        rgb = downscale(images.to_rgb(message), scale)
+        found = find_landmarks(rgb, self.models, stride=self.params["stride"], top_k=1,
+                               min_score=self.params["min_score"])
+        T = messages.TYPESTORE.types
+        detections, names, us = [], [], []
+        for name, matches in found.items():
+            for m in matches:
+                u, v = (m.x + 0.5) * scale - 0.5, (m.y + 0.5) * scale - 0.5
+                detections.append(T["percept_msgs/msg/LandmarkDetection"](
+                    name=name, x=float(u), y=float(v), score=float(m.score)))
+                names.append(name)
+                us.append((u, v))
+        frame = message.header.frame_id
+        self.publish("detections", messages.LANDMARK_DETECTIONS,
+                     T[messages.LANDMARK_DETECTIONS](header=messages.header(stamp_ns, frame),
+                                                    detections=detections), stamp_ns)
+        info = self.infos.get(camera_of(key))
+        if info is None or not names:
+            return
+        k, d, _ = info
+        u = np.array([p[0] for p in us])
+        v = np.array([p[1] for p in us])
+        x, _y = undistort_points(u, v, k, d, normalised=True)
+        bearings = [-math.atan(float(xi)) for xi in np.atleast_1d(x)]   # x right: CCW is left
+        self.publish("landmark_bearings", messages.LANDMARK_BEARINGS,
+                     T[messages.LANDMARK_BEARINGS](header=messages.header(stamp_ns, frame),
+                                                  ids=names, bearings=np.array(bearings),
+                                                  bearing_sigma=0.01), stamp_ns)

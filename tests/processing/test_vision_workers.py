@@ -1,0 +1,142 @@
+"""The vision workers: on the bus against the camera twins (stereo depth against the world,
+flow and time to contact while the robot drives, undistortion, landmarks), and the intruder
+worker through the security camera's scripted scene."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from acquisition import messages
+from acquisition.bus import open_session
+from acquisition.config import parse
+from acquisition.daemon import Daemon
+from drivers.video import source as v
+from processing import images
+from processing.registry import worker_class
+from sims.video.grabber_twin import CameraProducer, CameraSpec
+from sims.world import Pose2D, default_world
+from tests.acquisition.conftest import Collector
+from tests.conftest import free_port, wait_for
+
+CAMERA = {"kind": "framegrabber", "twin": True, "camera_height_m": 0.35,
+          "twin_snr_db": 0.0, "twin_defects": 0}
+
+
+@contextlib.contextmanager
+def running(config, names):
+    daemon = Daemon(config)
+    daemon.start()
+    stop = threading.Event()
+    workers = [worker_class(spec.kind)(config, spec) for spec in config.workers
+               if spec.name in names]
+    threads = [threading.Thread(target=w.run, args=(stop,)) for w in workers]
+    for thread in threads:
+        thread.start()
+    try:
+        yield daemon, {w.spec.name: w for w in workers}
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=10)
+        daemon.shutdown()
+
+
+@pytest.fixture
+def stereo_robot(tmp_path):
+    return parse({
+        "bus": {"prefix": f"p{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+        "sim": {"link_dir": str(tmp_path), "speed_m_s": 0.3},
+        "device": [{**CAMERA, "name": "camera_left", "mount": [0.15, 0.06, 0.0],
+                    "distortion": [-0.05, 0.0, 0.0, 0.0, 0.0]},
+                   {**CAMERA, "name": "camera_right", "mount": [0.15, -0.06, 0.0],
+                    "distortion": [-0.05, 0.0, 0.0, 0.0, 0.0]}],
+        "worker": [{"name": "stereo", "kind": "stereo"},
+                   {"name": "flow", "kind": "flow"},
+                   {"name": "undistort", "kind": "undistort"}],
+    }, "inline")
+
+
+def true_range_ahead(daemon, stamp_wall_ns, device="camera_left"):
+    d = daemon.config.device(device)
+    mono = stamp_wall_ns - daemon.clock.offset_ns
+    t = daemon.twins.clock.world_time(mono)
+    world = daemon.twins.world
+    pose = world.sensor_pose(Pose2D.from_degrees(*d.mount), t)
+    return float(world.raycast(pose, [0.0], 20.0)[0])
+
+
+def test_stereo_flow_and_undistort_on_the_moving_robot(stereo_robot):
+    cfg = stereo_robot
+    with running(cfg, {"stereo", "flow", "undistort"}) as (daemon, workers):
+        client = open_session(cfg.bus, as_tool=True, wait_s=20)
+        try:
+            base = f"{cfg.bus.prefix}/processing"
+            depths = Collector(client, f"{base}/stereo/depth", messages.IMAGE)
+            flows = Collector(client, f"{base}/flow/flow", messages.OPTIC_FLOW)
+            ideal = Collector(client, f"{base}/undistort/camera_left/image", messages.IMAGE)
+            infos = Collector(client, f"{base}/undistort/camera_left/camera_info",
+                              messages.CAMERA_INFO)
+            wait_for(lambda: len(depths.snapshot()) >= 3 and len(flows.snapshot()) >= 5
+                     and len(ideal.snapshot()) >= 2 and len(infos.snapshot()) >= 1, 60,
+                     "depth, flow and undistorted images")
+        finally:
+            client.close()
+    # depth straight ahead agrees with the world (the central patch, robust median)
+    errors = []
+    for message in depths.snapshot():
+        z = images.to_array(message)
+        h, w = z.shape
+        patch = z[h // 2 - 6:h // 2 + 6, w // 2 - 6:w // 2 + 6]
+        if np.isfinite(patch).mean() < 0.3:
+            continue
+        truth = true_range_ahead(daemon, messages.stamp_ns(message.header))
+        errors.append(abs(float(np.nanmedian(patch)) / truth - 1))
+    assert errors and sorted(errors)[len(errors) // 2] < 0.1
+    # flow: vectors on the grid, and while driving straight a finite time to contact
+    flow = flows.snapshot()
+    assert all(len(f.x) == len(f.vx) == len(f.valid) for f in flow)
+    assert any(math.isfinite(f.time_to_contact) and f.time_to_contact > 0 for f in flow)
+    # undistortion: the same size, and no distortion left in the published calibration
+    assert (ideal.snapshot()[-1].width, ideal.snapshot()[-1].height) == (768, 576)
+    assert list(infos.snapshot()[-1].d) == [0.0] * 5
+    for worker in workers.values():
+        assert worker.counters["errors"] == 0, worker.last_error
+
+
+def _security_frames(times):
+    spec = CameraSpec(mount=(0.2, 0.3, math.radians(30)), height_m=2.2,
+                      pitch_rad=-math.radians(25), focal_length_mm=3.5, fixed=True,
+                      scenario="security", snr_db=50.0, defects=0)
+    producer = CameraProducer(spec, default_world())
+    fmt = v.CaptureFormat(720, 576, "GREY", v.FIELD_INTERLACED, 720, 720 * 576)
+    for t in times:
+        top, bottom = producer.fields(0, t, t + 0.02, fmt)
+        frame = np.empty((576, 720), np.uint8)
+        frame[0::2], frame[1::2] = top, bottom
+        # ground truth: the photo sites the movers covered (a person behind a box is hidden)
+        yield t, dict(producer.painted), frame
+
+
+def test_intruder_worker_alarms_on_people_not_on_mice_or_the_lights():
+    cfg = parse({"worker": [{"name": "intruder", "kind": "intruder"}]}, "inline")
+    worker = worker_class("intruder")(cfg, cfg.workers[0])
+    published = []
+    worker.publish = lambda stream, msgtype, message, stamp: published.append(message)
+    times = [*np.arange(0.0, 8.0, 0.4), *np.arange(9.0, 13.0, 0.4),     # empty, a person
+             *np.arange(15.0, 22.0, 0.4), *np.arange(24.0, 32.0, 0.4)]   # mouse, lights off
+    verdicts = []
+    for t, truth, frame in _security_frames(times):
+        msg = images.message(frame, "mono8", int(t * 1e9), "cam")
+        worker.handle("p/framegrabber/camera_security/image", messages.IMAGE, msg, int(t * 1e9))
+        verdicts.append((t, truth, published[-1].alarm))
+    # 2 500 px at 720 samples a line is ~2 100 of the 604 sites: visible = well above that
+    person = [alarm for t, seen, alarm in verdicts if seen["persons"] > 3000]
+    quiet = [alarm for t, seen, alarm in verdicts if seen["persons"] == 0 and t > 2.0]
+    assert len(person) >= 5 and len(quiet) >= 30
+    assert np.mean(person) >= 0.9                 # detection rate
+    assert np.mean(quiet) <= 0.05                 # false alarms: mouse, lights off and on
