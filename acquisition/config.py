@@ -153,6 +153,7 @@ class WorkerConfig:
     inputs: tuple[str, ...]
     queue: int
     params: Mapping[str, Any] = field(default_factory=dict)
+    nice: int = 0
 
 
 WORKER_KEYS = (
@@ -162,6 +163,8 @@ WORKER_KEYS = (
         schema.list_of(str)),
     Key("queue", (int,), 64, "input queue length; when full the oldest input is dropped",
         schema.in_range(1, 100000)),
+    Key("nice", (int,), 0, "scheduling niceness the worker process takes (0-19): processing "
+        "yields the CPU to acquisition", schema.in_range(0, 19)),
 )
 
 
@@ -285,7 +288,8 @@ def _workers(data: Mapping[str, Any], path: str) -> tuple[WorkerConfig, ...]:
         common = {k.name for k in WORKER_KEYS}
         workers.append(WorkerConfig(values["name"], kind, tuple(values["inputs"]),
                                     values["queue"],
-                                    {k: v for k, v in values.items() if k not in common}))
+                                    {k: v for k, v in values.items() if k not in common},
+                                    values["nice"]))
     return tuple(workers)
 
 

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import threading
 
 from acquisition import schema
@@ -35,5 +36,7 @@ def run_worker(name: str, config: Config, stop: threading.Event,
         known = sorted({*worker_kinds(), *(w.name for w in config.workers)})
         log.error("unknown worker %r (known: %s)", name, ", ".join(known))
         return 2
+    if spec.nice:
+        os.nice(spec.nice)      # best effort: acquisition keeps the CPU when it is short
     worker = worker_class(spec.kind)(config, spec)
     return worker.run(stop, duration)

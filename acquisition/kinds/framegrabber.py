@@ -7,7 +7,8 @@ intrinsics of the image as published: fx != fy when square-pixel resampling is o
 each per image: 25 Hz woven frames, 50 Hz with ``deinterlace = "bob"`` or ``"fields"``.
 Stamps are the start of exposure of the image's (older) field.
 
-The twin (:mod:`sims.video.grabber_twin`) is the same camera: it renders the shared world
+The twin (:mod:`sims.video.grabber_twin`, run in a process of its own by
+:mod:`sims.video.process`) is the same camera: it renders the shared world
 through the configured lens (focal length, sensor, distortion) from the device's mount at
 ``camera_height_m``, and digitises it either through the composite signal
 (``twin_path = "analog"``: sync detection, a line-locked clock, requantisation) or straight
@@ -226,7 +227,8 @@ class FramegrabberKind:
     # --- twin ---------------------------------------------------------------------------------
     def build_twin(self, devices: Sequence[DeviceConfig], port: str,
                    ctx: TwinContext) -> TwinHandle:
-        from sims.video.grabber_twin import CameraSpec, GrabberTwin
+        from sims.video.grabber_twin import CameraSpec
+        from sims.video.process import CameraProcess
 
         (device,) = devices
         q = device.params
@@ -244,7 +246,8 @@ class FramegrabberKind:
             smear=q["twin_smear"], drift_ppm=q["twin_drift_ppm"],
             jitter_ns=q["twin_jitter_ns"], exposure_s=q["exposure_s"],
             fixed=q["fixed_mount"], scenario=q["twin_scenario"])
-        twin = GrabberTwin(device.name, path, spec, ctx.world, ctx.clock, seed=ctx.seed)
+        # its own process: rendering must not hold the daemon's interpreter lock
+        twin = CameraProcess(device.name, path, spec, ctx.world, ctx.clock, seed=ctx.seed)
         return TwinHandle((device.name,), SCHEME + path, twin)
 
 

@@ -202,6 +202,27 @@ def _fixed_pattern(seed: int, prnu: float, defects: int, shape: tuple[int, int]
     return gain, where, levels
 
 
+_NOISE_TABLE_SIZE = 1 << 22
+
+
+@lru_cache(maxsize=1)
+def _noise_table() -> np.ndarray:
+    table = np.random.default_rng(0x0153).standard_normal(_NOISE_TABLE_SIZE, dtype=np.float32)
+    table.setflags(write=False)
+    return table
+
+
+def _noise(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Unit Gaussian read noise of ``shape``: a run of a fixed 4 M-value table from a random
+    offset (a few times cheaper than drawing; no frame repeats another's pattern)."""
+    n = int(np.prod(shape))
+    table = _noise_table()
+    if n > table.size // 2:
+        return rng.standard_normal(shape, dtype=np.float32)
+    start = int(rng.integers(0, table.size - n))
+    return table[start:start + n].reshape(shape)
+
+
 def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generator,
                  rows: slice | None = None, sensor: SensorGeometry | None = None) -> np.ndarray:
     """The sensor's output for the ideal ``image`` (rows, cols) or (rows, cols, 3) float32.
@@ -230,14 +251,18 @@ def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generat
     if gain is not None:
         g = gain[row_index]
         out *= g[..., None] if out.ndim == 3 else g
-    if traits.smear and out.max() > 1.0:        # nothing saturates: no smear to add
-        excess = np.maximum(out - 1.0, 0.0)
-        below = np.cumsum(excess[::-1], axis=0)[::-1] - excess  # summed excess further down
-        np.minimum(out, 1.0, out=out)
-        out += traits.smear_fraction * below
+    if traits.smear:
+        over = out > 1.0
+        cols = np.flatnonzero(over.any(axis=tuple(a for a in range(out.ndim) if a != 1)))
+        if cols.size:                          # only the columns something saturates in
+            part = out[:, cols]
+            excess = np.maximum(part - 1.0, 0.0)
+            below = np.cumsum(excess[::-1], axis=0)[::-1] - excess  # summed excess further down
+            np.minimum(part, 1.0, out=part)
+            out[:, cols] = part + traits.smear_fraction * below
     if traits.snr_db is not None:
         sigma = 10.0 ** (-traits.snr_db / 20.0)
-        out += sigma * rng.standard_normal(out.shape, dtype=np.float32)
+        out += np.float32(sigma) * _noise(rng, out.shape)
     if where.size:
         r, c = np.divmod(where, shape[1])
         position = np.searchsorted(row_index, r)

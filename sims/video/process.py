@@ -1,0 +1,91 @@
+"""A camera twin in a process of its own.
+
+Rendering a camera's frames costs 10-30 ms of CPU each, 25 times a second: in the daemon's
+process that would hold its interpreter lock against every other device. A real camera's
+work is done in the camera, so the twin gets its own process (started with ``spawn``: no
+fork of a process with bus threads), at a lower priority (``nice``) so the simulated
+hardware yields to the software under test when the CPU is short. The world and the
+simulation clock's epoch go to the child, which builds the same
+:class:`~sims.video.grabber_twin.GrabberTwin`; fault commands are forwarded through a queue.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import queue
+from typing import Any
+
+from sims.serial_twin import SimClock
+from sims.video.grabber_twin import CameraSpec, GrabberTwin
+from sims.world import World
+
+STOP_TIMEOUT_S = 5.0
+
+
+def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: int,
+           seed: int, nice: int, commands: Any) -> None:
+    if nice:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
+    twin = GrabberTwin(name, path, spec, world, SimClock(start_mono_ns), seed=seed)
+    twin.start()
+    try:
+        while True:
+            command, args = commands.get()
+            if command == "stop":
+                break
+            getattr(twin, command)(*args)
+    finally:
+        twin.close()
+
+
+class CameraProcess:
+    """The handle the daemon keeps: start, close, and the twin's fault controls."""
+
+    def __init__(self, name: str, path: str, spec: CameraSpec, world: World, clock: SimClock,
+                 seed: int = 0, nice: int = 5) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self.name = name
+        self.path = path
+        self._commands = ctx.Queue()
+        self._process = ctx.Process(
+            target=_serve, name=f"twin-{name}", daemon=True,
+            args=(name, path, spec, world, clock.start_mono_ns, seed, nice, self._commands))
+
+    def start(self) -> None:
+        self._process.start()
+
+    def close(self) -> None:
+        if self._process.pid is None:       # never started
+            self._commands.close()
+            return
+        with contextlib.suppress(ValueError, OSError, queue.Full):
+            self._commands.put(("stop", ()))
+        self._process.join(STOP_TIMEOUT_S)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(STOP_TIMEOUT_S)
+        self._commands.close()
+        self._commands.join_thread()
+        self._process.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._process.pid is not None and self._process.is_alive()
+
+    # --- faults, as GrabberTwin has them ------------------------------------------------
+    def silence(self, seconds: float) -> None:
+        self._commands.put(("silence", (seconds,)))
+
+    def unplug(self, replug_after_s: float | None = None) -> None:
+        self._commands.put(("unplug", (replug_after_s,)))
+
+    def replug(self) -> None:
+        self._commands.put(("replug", ()))
+
+    def fault(self, name: str, request: dict[str, Any]) -> None:
+        if name != "noisy":
+            raise ValueError(f"unknown fault {name!r} (noisy, silence, unplug, replug)")
+        self._commands.put(("fault", (name, dict(request))))
