@@ -158,6 +158,7 @@ uint8[] valid
 float64 frame_interval
 float64 foe_x
 float64 foe_y
+float64 foe_residual_px
 float64 time_to_contact
 uint32 vectors_used
 """,

@@ -7,14 +7,28 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench import adc, can, cpu, decoder, latency, processing, sick, video  # noqa: E402
+from bench import (  # noqa: E402
+    adc,
+    can,
+    cpu,
+    decoder,
+    flow,
+    latency,
+    processing,
+    sick,
+    stereo,
+    video,
+    vision,
+)
 
 
 def main() -> None:
     for name, module in (("decoder throughput", decoder), ("end-to-end latency", latency),
                          ("daemon CPU", cpu), ("SICK LMS2xx", sick),
                          ("ADC and PSD", adc), ("CAN encoders", can), ("frame grabber", video),
-                         ("processing", processing)):
+                         ("processing", processing), ("camera model, intruder, landmarks",
+                                                      vision),
+                         ("stereo", stereo), ("optic flow", flow)):
         print(f"== {name} ==", flush=True)
         module.main()
         print(flush=True)

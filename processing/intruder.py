@@ -182,13 +182,16 @@ class IntruderDetector:
     ``open_px``, ``close_px``: morphology (see :func:`regions`, in pixels of the working
     image); ``sample_step``: the grid of the gain and noise estimates; ``downscale``: work on
     the image area-averaged by this factor (less noise, a quarter of the work at 2).
+    ``absorb_frames``: a changed pixel that has not moved for this many frames is taken into
+    the background (0: never; a person standing that long stops the alarm).
     """
 
     def __init__(self, min_area_px: float, rel_threshold: float = 0.15,
                  noise_sigmas: float = 4.0, min_contrast: float = 0.02,
                  learning_rate: float = 0.05, normalise_illumination: bool = True,
                  open_px: int = 3, close_px: int = 7, sample_step: int = 4,
-                 dark: float = 0.02, saturation: float = 0.98, downscale: int = 1) -> None:
+                 dark: float = 0.02, saturation: float = 0.98, downscale: int = 1,
+                 absorb_frames: int = 250) -> None:
         if not min_area_px > 0:
             raise ValueError(f"min_area_px must be > 0, got {min_area_px}")
         if not 0.0 < learning_rate <= 1.0:
@@ -205,6 +208,9 @@ class IntruderDetector:
         self.dark = float(dark)
         self.saturation = float(saturation)
         self.downscale = max(int(downscale), 1)
+        self.absorb_frames = max(0, int(absorb_frames))
+        self._still: np.ndarray | None = None
+        self._previous: np.ndarray | None = None
         self.background: np.ndarray | None = None
         self._changed: np.ndarray | None = None
         self._grow = _kernel(max(self.close_px, 3))
@@ -225,6 +231,8 @@ class IntruderDetector:
         if self.background is None or self.background.shape != grey.shape:
             self.background = grey.copy()
             self._changed = np.zeros(grey.shape, np.uint8)
+            self._still = np.zeros(grey.shape, np.uint16)
+            self._previous = None
             return Detection(False, 0, (0, 0, 0, 0), 1.0, 0)
         bg = self.background
         gain = (global_gain(grey, bg, self._changed, self.sample_step, self.dark,
@@ -240,6 +248,17 @@ class IntruderDetector:
         if f > 1:
             found = [Region(r.area_px * f * f, (r.bbox[0] * f, r.bbox[1] * f, r.bbox[2] * f,
                                                 r.bbox[3] * f)) for r in found]
+        # A change that stays put for absorb_frames (a moved chair, a lamp on) becomes the
+        # background: only a change that keeps moving or is new raises the alarm for long.
+        if self.absorb_frames:
+            previous = self._previous if self._previous is not None else grey
+            still = (mask > 0) & (np.abs(grey - previous) <= abs_threshold)
+            self._still = np.where(still, self._still + 1, 0).astype(np.uint16)
+            settled = self._still >= self.absorb_frames
+            if settled.any() and gain > 0:
+                bg[settled] = grey[settled] / np.float32(gain)
+                self._still[settled] = 0
+            self._previous = grey
         # Background: learn where nothing changed (nor next to a change), at gain 1.
         self._changed = cv2.dilate(cv2.bitwise_or(mask, cleaned), self._grow)
         if gain > 0:

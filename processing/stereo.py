@@ -2,47 +2,50 @@
 through the matching space with occlusion jumps, a left-right check; depth and its error.
 
 Conventions. ``left`` and ``right`` are a rectified pair of grey images (rows, cols), uint8 or
-float, rows top-down, pixel centres at integer coordinates; corresponding points lie on the
-same row (the epipolar line, figure 8.17b). The left image is the reference: disparity ``d``
-[px] at left pixel (row, x) says its match in the right image is at (row, x - d), so ``d >= 0``
-for points in front of a parallel pair whose right camera sits at +x of the left one (in the
-camera frame: x right). Disparity maps are float32 (rows, cols) with NaN where no match is
-trusted. Depth Z [m] is the camera-frame z (along the optical axis), ``Z = f B / d`` for a
-focal length f [px] and a baseline B [m] (section 8.9.1).
+float, rows top-down, pixel centres at integer coordinates (OpenCV/ROS); corresponding points
+lie on the same row (the epipolar line, figure 8.17b). The left image is the reference:
+disparity ``d`` [px] at left pixel (row, x) says its match in the right image is at
+(row, x - d), so ``d >= 0`` for points in front of a parallel pair whose right camera sits at
++x of the left one (camera frame: x right, y down, z forward). Disparity maps are float32
+(rows, cols), NaN where no match is trusted. Depth Z [m] is the camera-frame z (along the
+optical axis, not the range): ``Z = f B / d`` for a focal length f [px] and a baseline B [m],
+with the error ``dZ = Z^2 / (f B) * dd`` of a disparity error dd [px] (section 8.9.1).
 
-Matching (8.9.2).
+Matching (8.9.2), :func:`disparity`:
 
-* Cost: the zero-mean normalised cross-correlation of equation 8.2 over a square ``window``
-  (``C`` in [-1, 1], window means and standard deviations from box filters, the cross term one
-  box filter per disparity); the cost of matching left pixel x with right pixel x - d is
-  ``|1 - C| = 1 - C``. A window whose grey-level standard deviation is below ``min_texture``
-  has no usable correlation: its cost is 1 (C = 0) at every disparity, and the result there is
-  NaN. Windows cut by the image border (the left window beyond the right edge, the right
-  window beyond the left edge) also cost 1.
-* Dynamic programming per row through the matching space (figure 8.19): a monotone path from
-  the left end to the right end of the two epipolar lines, each step either matches the next
-  left pixel with the next right pixel (cost 1 - C), or skips a left pixel (occluded in the
-  right image: the disparity grows by one) or a right pixel (occluded in the left image: the
-  disparity shrinks by one), each skip costing ``occlusion_cost`` (figure 8.20). Monotone
-  paths are the ordering constraint; skipped runs are the occlusion jumps. The path may start
-  and end anywhere on the borders of the matching space (pixels beyond the other camera's view
-  are skipped free). The minimum of the summed cost is found exactly in cyclopean coordinates
-  (x_left + x_right), vectorised over all rows at once, then read back along the path.
-* Sub-pixel: a parabola through the cost at the path's disparity and its two neighbours (one
-  disparity step further if a neighbour is lower, so a slanted surface's staircase is not
-  clipped).
-* Single skipped left pixels between matches one disparity apart (the staircase a slanted
-  surface leaves in a one-pixel-per-step path) get the better of the two disparities.
-* Left-right check: the right-to-left disparities are read off the same path (the objective
-  is symmetric in the two images, so matching right-to-left with its own dynamic programming
-  would return the same path) and refined from the right image's side (the left window moving
-  against a fixed right window); left pixels whose two estimates differ by more than
-  ``lr_tolerance`` [px] are NaN (:func:`left_right_check`).
-* Depth edges: a correlation window that straddles a depth edge matches partly on either side,
-  which misplaces the edge by up to half a window (foreground fattening); ``edge_margin``
-  pixels on the near side of every disparity jump in the result are NaN.
+* Cost: the zero-mean normalised cross-correlation C of equation 8.2 over a square ``window``
+  (window means and standard deviations from box filters, the cross term one box filter per
+  disparity, all columns and rows at once); matching left pixel x with right pixel x - d costs
+  ``|1 - C| = 1 - C`` in [0, 2]. A window whose standard deviation is below ``min_texture``
+  [grey levels] has no usable correlation: C = 0 at every disparity, and the result is NaN.
+  Windows cut by the image border (the left window beyond the right edge, the right window
+  beyond the left edge) also get C = 0.
+* Dynamic programming along each row through the matching space (figure 8.19): a monotone path
+  from the start to the end of the two epipolar lines; each step matches the next left pixel
+  with the next right pixel (cost 1 - C) or skips a left pixel (occluded in the right image:
+  the disparity grows by one) or a right pixel (occluded in the left image: the disparity
+  shrinks by one), each skip costing ``occlusion_cost`` (figure 8.20). Monotone paths are the
+  ordering constraint, runs of skips the occlusion jumps. A path may start and end anywhere on
+  the borders of the matching space (pixels beyond the other camera's view are skipped free).
+  The exact minimum of the summed cost is found in cyclopean coordinates (x_left + x_right),
+  vectorised over all rows at once, and read back along the path; skipped left pixels are NaN.
+* A single skipped left pixel between matches one disparity apart (the staircase a slanted
+  surface leaves in a one-pixel-per-step path) takes the cheaper of the two disparities.
+* Sub-pixel: the vertex of the parabola through the cost at the path's disparity and its two
+  neighbours.
+* Left-right check: the right-to-left disparities are read off the same path (the objective is
+  symmetric in the two images, so a right-referenced dynamic programming returns the same
+  path) and refined from the right image's side (the left window moving against the fixed
+  right one); left pixels whose right-image match at round(x - dL) holds a disparity more than
+  ``lr_tolerance`` [px] away are NaN (:func:`left_right_check`).
+* Depth edges: a window that straddles a depth edge matches partly on either side and can
+  misplace the edge by up to half a window (foreground fattening): ``edge_margin`` pixels on the
+  near (larger-disparity) side of every jump of >= 1.5 px between valid neighbours in a row,
+  and the first pixel on the far side, are NaN.
 
-Pure numpy/OpenCV, no I/O, no state between calls.
+Pure functions of their arguments. Scratch arrays (the cost volume and the path choices) are
+kept per thread between calls, since first-touching ~200 MB of fresh memory per 768 x 576
+pair costs more than the matching; ``workers > 1`` uses a lasting pool of threads.
 """
 
 from __future__ import annotations
@@ -66,8 +69,8 @@ __all__ = [
 _INF = np.float32(np.inf)
 # A disparity jump at least this large [px] between neighbours in a row is a depth edge.
 _EDGE_JUMP_PX = 1.5
-# Elements (columns x rows) of the row chunks the correlation is computed in.
-_CHUNK_ELEMENTS = 48 * 1024
+# Bytes of one per-disparity array of a column chunk of the correlation.
+_CHUNK_BYTES = 160 * 1024
 # Rows per strip below which splitting the image across workers is not worth it.
 _MIN_STRIP_ROWS = 16
 
@@ -159,34 +162,29 @@ def _costs(lt: np.ndarray, rt: np.ndarray, keep: slice, max_disparity: int, wind
     if fresh:                                # inf where no match can be, fixed by shape and D:
         padded.fill(_INF)                    # the cost writes below never touch it
     S = padded[:, 1: W + 1, 1: n + 1]
-    Ha = L.shape[1]
-    k0 = keep.indices(Ha)[0]
+    aR, bR = aR[:, keep], bR[:, keep]
+    # Columns in chunks whose per-disparity arrays stay in the core's cache.
+    chunk = max(16, _CHUNK_BYTES // (4 * L.shape[1]))
+    prod = np.empty((chunk + 2 * h, L.shape[1]), np.float32)
+    cross = np.empty((chunk + 2 * h, L.shape[1]), np.float32)
+    aa = np.empty((chunk, Hk), np.float32)
     ksize = (window, window)
-    # Row chunks small enough for the per-disparity arrays to stay in the core's cache.
-    chunk = max(8, _CHUNK_ELEMENTS // W)
-    prod = np.empty((W, chunk + 2 * h), np.float32)
-    cross = np.empty((W, chunk + 2 * h), np.float32)
-    aa = np.empty((W, chunk), np.float32)
-    for c0 in range(0, Hk, chunk):
-        c1 = min(c0 + chunk, Hk)
-        i0, i1 = max(k0 + c0 - h, 0), min(k0 + c1 + h, Ha)      # input rows with the halo
-        lo, hi = k0 + c0 - i0, k0 + c1 - i0                      # the chunk within them
-        Lc, Rc = L[:, i0:i1], R[:, i0:i1]
-        bLc, nLc = bL[:, c0:c1], nL[:, c0:c1]
-        bRc, aRc = bR[:, k0 + c0: k0 + c1], aR[:, k0 + c0: k0 + c1]
-        wide, rows = i1 - i0, c1 - c0
-        for d in range(D + 1):
+    for x0 in range(0, W, chunk):
+        x1 = min(x0 + chunk, W)
+        for d in range(min(D, x1 - 1) + 1):
             p, k = d & 1, d >> 1
-            v = W - d
-            out = S[p, d - k: W - k, k, c0:c1]  # (v, rows) view: x = d .. W-1
-            pr, cr = prod[:v, :wide], cross[:v, :wide]
-            cv2.multiply(Lc[d:], Rc[:v], dst=pr)
-            cv2.boxFilter(pr, -1, ksize, dst=cr, borderType=cv2.BORDER_REFLECT)
-            cv2.multiply(bLc[d:], bRc[:v], dst=out)
-            cv2.multiply(nLc[d:], aRc[:v], dst=aa[:v, :rows])
-            cv2.accumulateProduct(aa[:v, :rows], cr[:, lo:hi], out)
-            out[:h] = 0.0                    # right window beyond the left border
-            out[max(v - h, 0):] = 0.0        # left window beyond the right border
+            lo, hi = max(x0 - h, d), min(x1 + h, W)   # products the windows need
+            xs = max(x0, d)                            # first column with a right pixel
+            n_in, n_out = hi - lo, x1 - xs
+            cv2.multiply(L[lo:hi], R[lo - d: hi - d], dst=prod[:n_in])
+            cv2.boxFilter(prod[:n_in], -1, ksize, dst=cross[:n_in],
+                          borderType=cv2.BORDER_REFLECT)
+            out = S[p, xs - k: x1 - k, k]              # (n_out, Hk) view
+            cv2.multiply(bL[xs:x1], bR[xs - d: x1 - d], dst=out)
+            cv2.multiply(nL[xs:x1], aR[xs - d: x1 - d], dst=aa[:n_out])
+            cv2.accumulateProduct(aa[:n_out], cross[xs - lo: x1 - lo, keep], out)
+            out[: max(d + h - xs, 0)] = 0.0            # right window beyond the left border
+            out[max(W - h - xs, 0):] = 0.0             # left window beyond the right border
     return padded, sL[:, keep]
 
 
@@ -340,31 +338,19 @@ def _vertex(cm: np.ndarray, c0: np.ndarray, cp: np.ndarray) -> np.ndarray:
     return np.clip(off, -0.5, 0.5)
 
 
-def _refine(S: np.ndarray, idx0: np.ndarray, d: np.ndarray, c0: np.ndarray,
+def _refine(S: np.ndarray, idx0: np.ndarray, d: np.ndarray, c0: np.ndarray, parity: int,
             right_side: bool) -> np.ndarray:
-    """Sub-pixel disparities around the integer ``d`` of left pixels at flat cost indices
-    ``idx0`` (cost ``c0``); ``right_side``: of their right pixels x - d, the left window
-    moving against the fixed right one. The parabola is centred one step over where a
-    neighbour is cheaper (a slanted surface's staircase lags the true disparity by up to a
-    pixel)."""
+    """Sub-pixel disparities: the vertex of the parabola through the costs at d - 1, d, d + 1
+    of left pixels at flat cost indices ``idx0`` with integer disparities ``d`` (all of one
+    ``parity``) and costs ``c0``; ``right_side``: of their right pixels x - d, the left window
+    moving against the fixed right one."""
     flat = S.reshape(-1)
-    odd = d & 1
 
-    def cost(delta: int, sel: np.ndarray | slice = slice(None)) -> np.ndarray:
-        even_step, odd_step = _offsets(S, delta if right_side else 0, delta)
-        return flat.take(idx0[sel] + (even_step + (odd_step - even_step) * odd[sel]))
+    def cost(delta: int) -> np.ndarray:
+        step = _offsets(S, delta if right_side else 0, delta)[parity]
+        return flat.take(idx0 + step)
 
-    cm, cp = cost(-1), cost(1)
-    up = (cp < c0) & (cp <= cm)
-    down = (cm < c0) & ~up
-    out = d + _vertex(cm, c0, cp)
-    sel = np.flatnonzero(up)
-    if sel.size:
-        out[sel] = d[sel] + 1 + _vertex(c0[sel], cp[sel], cost(2, sel))
-    sel = np.flatnonzero(down)
-    if sel.size:
-        out[sel] = d[sel] - 1 + _vertex(cost(-2, sel), cm[sel], c0[sel])
-    return out.astype(np.float32)
+    return (d + _vertex(cost(-1), c0, cost(1))).astype(np.float32)
 
 
 def _left_right_t(d_left: np.ndarray, d_right: np.ndarray, tolerance: float) -> np.ndarray:
@@ -434,20 +420,23 @@ def _disparity_rows(lt: np.ndarray, rt: np.ndarray, r0: int, r1: int, max_dispar
     steps = _backtrack(match, skip_left, end)
     _fill_steps(steps, S)
     Hk = r1 - r0
-    flat = np.flatnonzero(steps >= 0)
-    x, r = np.divmod(flat, Hk)
-    d = steps.reshape(-1)[flat]
-    idx0 = _index(S, x, d, r)
-    c0 = S.reshape(-1).take(idx0)
     d_left = np.full((W, Hk), np.nan, np.float32)
-    d_left.reshape(-1)[flat] = _refine(S, idx0, d, c0, right_side=False)
     d_right = np.full((W, Hk), np.nan, np.float32)
-    d_right.reshape(-1)[(x - d) * Hk + r] = _refine(S, idx0, d, c0, right_side=True)
+    every = steps.reshape(-1)
+    cut = []
+    for parity in (0, 1):                     # neighbours' index steps depend on d's parity
+        flat = np.flatnonzero((every >= 0) & ((every & 1) == parity))
+        x, r = np.divmod(flat, Hk)
+        d = every[flat]
+        idx0 = _index(S, x, d, r)
+        c0 = S.reshape(-1).take(idx0)
+        d_left.reshape(-1)[flat] = _refine(S, idx0, d, c0, parity, right_side=False)
+        d_right.reshape(-1)[flat - d * Hk] = _refine(S, idx0, d, c0, parity, right_side=True)
+        cut.append(flat[x - d < h])           # right window cut by the left border
     out = _left_right_t(d_left, d_right, lr_tolerance)
     out[sigma < min_texture] = np.nan         # flat left window
     out[W - h:] = np.nan                      # left window cut by the right border
-    cut = flat[(x - d) < h]                   # right window cut by the left border
-    out.reshape(-1)[cut] = np.nan
+    out.reshape(-1)[np.concatenate(cut)] = np.nan
     out[_edge_mask_t(out, edge_margin)] = np.nan
     return out
 
@@ -476,9 +465,9 @@ def disparity(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int
     of each skipped (occluded) pixel against a match's 1 - C in [0, 2]. ``min_texture``: the
     least window standard deviation [grey levels of the input] that correlates (2.0 suits
     8-bit images; scale it for float images in other units). ``lr_tolerance`` [px]: the
-    left-right check. ``edge_margin`` [px]: pixels NaN on the near side of depth edges (and
-    one on the far side; 0: none). ``workers``: threads, each matching a band of rows (the
-    result does not depend on it).
+    left-right check (inf: none). ``edge_margin`` [px]: pixels NaN on the near side of depth
+    edges (and one on the far side; 0: none). ``workers``: threads, each matching a band of
+    rows (the result does not depend on it; it helps only where cores are free).
 
     Returns float32 (rows, cols), NaN where no match is trusted: occluded or beyond the right
     image, flat windows, the last window // 2 columns, a failed left-right check, edge
@@ -487,6 +476,10 @@ def disparity(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int
     lt, rt = _check(left, right, max_disparity, window)
     if not (math.isfinite(occlusion_cost) and occlusion_cost > 0):
         raise ValueError(f"occlusion_cost must be > 0, got {occlusion_cost}")
+    if not (math.isfinite(min_texture) and min_texture >= 0):
+        raise ValueError(f"min_texture must be >= 0, got {min_texture}")
+    if not lr_tolerance >= 0:
+        raise ValueError(f"lr_tolerance must be >= 0 (inf: no check), got {lr_tolerance}")
     if int(edge_margin) != edge_margin or edge_margin < 0:
         raise ValueError(f"edge_margin must be an integer >= 0, got {edge_margin}")
     if int(workers) != workers or workers < 1:
@@ -520,9 +513,10 @@ def depth(disparity_px: ArrayLike, focal_px: float, baseline_m: float) -> np.nda
 
 def depth_error(depth_m: ArrayLike, focal_px: float, baseline_m: float,
                 pixel_error: float = 0.5) -> np.ndarray:
-    """Depth uncertainty [m] of depths ``depth_m`` [m] for a matching error of
+    """Depth uncertainty [m] of depths ``depth_m`` [m] for a disparity error of
     ``pixel_error`` [px] (section 8.9.1): dZ = Z^2 / (f B) * pixel_error, the first-order
-    change of Z = f B / d for a disparity change of ``pixel_error``. Float32, NaN where the
+    change of Z = f B / d (the chapter's 2 dx f B / d^2 for a location error dx in each image
+    is ``pixel_error = 2 dx``). It grows with the square of the depth. Float32, NaN where the
     depth is NaN or <= 0."""
     if not (math.isfinite(focal_px) and focal_px > 0):
         raise ValueError(f"focal_px must be > 0, got {focal_px}")

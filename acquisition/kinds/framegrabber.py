@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import zlib
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -247,7 +248,9 @@ class FramegrabberKind:
             jitter_ns=q["twin_jitter_ns"], exposure_s=q["exposure_s"],
             fixed=q["fixed_mount"], scenario=q["twin_scenario"])
         # its own process: rendering must not hold the daemon's interpreter lock
-        twin = CameraProcess(device.name, path, spec, ctx.world, ctx.clock, seed=ctx.seed)
+        # each camera its own fixed pattern and noise: a stereo pair must not share them
+        seed = ctx.seed * 1_000_003 + zlib.crc32(device.name.encode())
+        twin = CameraProcess(device.name, path, spec, ctx.world, ctx.clock, seed=seed)
         return TwinHandle((device.name,), SCHEME + path, twin)
 
 

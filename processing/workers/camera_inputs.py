@@ -35,6 +35,9 @@ class CameraInfos:
         return self.by_camera.get(camera)
 
 
+FACTORS = (1, 2, 3, 4, 6, 8)   # the ones that divide 768 x 576 and 720 x 576 exactly
+
+
 def downscale(image: np.ndarray, factor: int) -> np.ndarray:
     """``image`` shrunk ``factor`` times each way by area averaging (1: as is)."""
     if factor <= 1:

@@ -18,7 +18,7 @@ from acquisition.schema import Key
 from processing import images
 from processing.intruder import IntruderDetector
 from processing.worker import Worker
-from processing.workers.camera_inputs import downscale
+from processing.workers.camera_inputs import FACTORS, downscale
 
 
 class IntruderWorker(Worker):
@@ -29,7 +29,7 @@ class IntruderWorker(Worker):
             "smallest changed area [px at full resolution] that is an intruder (a person at "
             "5 m fills ~8 000 px with a 3.5 mm lens; a mouse ~200)", schema.positive),
         Key("downscale", (int,), 2, "shrink frames this many times before detecting",
-            schema.in_range(1, 8)),
+            schema.one_of(*FACTORS)),
         Key("learning_rate", (float,), 0.05, "background update rate per frame",
             schema.in_range(0.001, 1.0)),
     )

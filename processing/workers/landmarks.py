@@ -3,8 +3,10 @@
 Input: a colour camera's images and camera_info (default ``camera_left``). The model of
 each landmark is the histogram of a patch of its colour as the camera sees it (``landmarks``
 = ``[[name, r, g, b], ...]``, 8-bit image values, with the camera's noise of
-``model_noise``), searched with the weighted histogram intersection over windows of
-``window_px`` at a stride, on frames shrunk ``downscale`` times. Outputs ``detections``
+``model_noise``), searched with the weighted histogram intersection over windows of each of
+the ``windows_px`` sizes at a stride (the score peaks for a window of the landmark's own
+size), on frames shrunk ``downscale`` times; the best window wins. Bearings are from the
+camera's optical centre (its mount), not the robot's origin. Outputs ``detections``
 (``percept_msgs/msg/LandmarkDetections``: name, x, y [px, full resolution], score) and
 ``landmark_bearings`` (``percept_msgs/msg/LandmarkBearings``: the bearing [rad, CCW from the
 optical axis] of each found landmark from the camera matrix, for the landmark localisation
@@ -24,11 +26,18 @@ from processing import images
 from processing.camera import undistort_points
 from processing.landmarks import find_landmarks, histogram
 from processing.worker import Worker
-from processing.workers.camera_inputs import CameraInfos, camera_of, downscale
+from processing.workers.camera_inputs import FACTORS, CameraInfos, camera_of, downscale
 
 # the posters of sims.video.scene.default_appearance as the built-in camera sees them
 DEFAULT_LANDMARKS = [["red", 204, 13, 13], ["green", 13, 153, 26], ["blue", 13, 26, 179],
                      ["yellow", 217, 179, 13]]
+
+
+def _windows(value: Any) -> str | None:
+    if not value or not all(isinstance(w, list) and len(w) == 2 and all(
+            isinstance(n, int) and n >= 4 for n in w) for w in value):
+        return "must be a non-empty list of [w, h] pairs of pixels (>= 4)"
+    return None
 
 
 def _landmarks(value: Any) -> str | None:
@@ -46,10 +55,12 @@ class LandmarksWorker(Worker):
     keys = (
         Key("landmarks", (list,), DEFAULT_LANDMARKS,
             "landmark colours: [[name, r, g, b], ...] (8-bit, as imaged)", _landmarks),
-        Key("window_px", (list,), [48, 48], "search window [w, h] at full resolution",
-            schema.list_of(int, 2)),
+        Key("windows_px", (list,), [[32, 40], [64, 80], [112, 140], [192, 240]],
+            "search windows [[w, h], ...] at full resolution: a landmark's size changes with "
+            "its distance and the score is best for a window of its size, so each is tried",
+            _windows),
         Key("downscale", (int,), 2, "shrink frames this many times before searching",
-            schema.in_range(1, 8)),
+            schema.one_of(*FACTORS)),
         Key("stride", (int,), 2, "window step [px, after downscaling]", schema.in_range(1, 16)),
         Key("min_score", (float,), 0.3, "weakest match reported", schema.in_range(0.0, 1.0)),
         Key("model_noise", (float,), 6.0, "spread of the model patch [8-bit levels]",
@@ -61,12 +72,14 @@ class LandmarksWorker(Worker):
         self.infos = CameraInfos()
         rng = np.random.default_rng(0)
         scale = self.params["downscale"]
-        w, h = (max(4, v // scale) for v in self.params["window_px"])
-        self.models = {}
+        windows = [(max(4, w // scale), max(4, h // scale)) for w, h in self.params["windows_px"]]
+        self.models = {}     # (name, window) -> the model histogram and that window
         for name, r, g, b in self.params["landmarks"]:
             patch = np.clip(rng.normal((r, g, b), self.params["model_noise"], (32, 32, 3)),
                             0, 255).astype(np.uint8)
-            self.models[name] = (histogram(patch), (w, h))
+            model = histogram(patch)
+            for k, window in enumerate(windows):
+                self.models[f"{name}@{k}"] = (model, window)
 
     def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         if self.infos.offer(key, msgtype, message) or msgtype != messages.IMAGE:
@@ -75,15 +88,20 @@ class LandmarksWorker(Worker):
         rgb = downscale(images.to_rgb(message), scale)
         found = find_landmarks(rgb, self.models, stride=self.params["stride"], top_k=1,
                                min_score=self.params["min_score"])
+        best: dict[str, Any] = {}     # per landmark, the window size that matched best
+        for key_name, matches in found.items():
+            name = key_name.rsplit("@", 1)[0]
+            for m in matches:
+                if name not in best or m.score > best[name].score:
+                    best[name] = m
         T = messages.TYPESTORE.types
         detections, names, us = [], [], []
-        for name, matches in found.items():
-            for m in matches:
-                u, v = (m.x + 0.5) * scale - 0.5, (m.y + 0.5) * scale - 0.5
-                detections.append(T["percept_msgs/msg/LandmarkDetection"](
-                    name=name, x=float(u), y=float(v), score=float(m.score)))
-                names.append(name)
-                us.append((u, v))
+        for name, m in best.items():
+            u, v = (m.x + 0.5) * scale - 0.5, (m.y + 0.5) * scale - 0.5
+            detections.append(T["percept_msgs/msg/LandmarkDetection"](
+                name=name, x=float(u), y=float(v), score=float(m.score)))
+            names.append(name)
+            us.append((u, v))
         frame = message.header.frame_id
         self.publish("detections", messages.LANDMARK_DETECTIONS,
                      T[messages.LANDMARK_DETECTIONS](header=messages.header(stamp_ns, frame),

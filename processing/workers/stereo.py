@@ -1,54 +1,90 @@
-"""``stereo``: disparity and depth from a rectified camera pair (section 8.9).
+"""``stereo``: disparity and depth from a camera pair (section 8.9).
 
-Inputs: the left and right cameras' images and the left camera_info (defaults
-``camera_left`` and ``camera_right`` of the built-in robot, genlocked: a pair is two images
-with the same stamp). Both are shrunk ``downscale`` times, matched by
-:func:`processing.stereo.disparity` (normalised correlation, dynamic programming with
-occlusions, left-right check), and published as ``sensor_msgs/Image`` 32FC1 on
-``disparity`` [px of the published image] and ``depth`` [m] (NaN where no match is trusted),
-with the left camera's focal length scaled to the published size.
+Inputs: the ``left`` and ``right`` cameras' images and CameraInfos (defaults ``camera_left``
+and ``camera_right`` of the built-in robot: genlocked, side by side, parallel axes, so a pair
+is two images with the same stamp). Each image is undistorted with its own calibration
+(:mod:`processing.camera`: the epipolar lines are then the rows, for cameras mounted
+parallel; a rotated pair needs stereo rectification, which this worker does not do), shrunk
+``downscale`` times, and the pair is matched by :func:`processing.stereo.disparity`
+(normalised correlation, dynamic programming with occlusions, left-right check). Outputs,
+``sensor_msgs/Image`` 32FC1: ``disparity`` [px of the published image] and ``depth`` [m],
+NaN where no match is trusted, and ``camera_info``: the left camera's matrix scaled to the
+published size, no distortion (depth = f B / d with that f).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from acquisition import messages, schema
 from acquisition.schema import Key
 from processing import images
+from processing.camera import undistort, undistort_maps
 from processing.stereo import depth, disparity
 from processing.worker import Worker
-from processing.workers.camera_inputs import CameraInfos, camera_of, downscale
+from processing.workers.camera_inputs import (
+    FACTORS,
+    CameraInfos,
+    camera_of,
+    downscale,
+    scaled_k,
+)
 
 PAIR_TOLERANCE_NS = 2_000_000   # genlocked cameras: stamps agree to well under a field
 
 
 class StereoWorker(Worker):
     kind = "stereo"
-    default_inputs = ("{prefix}/framegrabber/camera_left/image",
-                      "{prefix}/framegrabber/camera_right/image",
-                      "{prefix}/framegrabber/camera_left/camera_info")
     keys = (
         Key("left", (str,), "camera_left", "the left (reference) camera's device name"),
         Key("right", (str,), "camera_right", "the right camera's device name"),
         Key("baseline_m", (float,), 0.12, "distance between the optical centres [m]",
             schema.positive),
-        Key("max_disparity", (int,), 64, "largest disparity searched [px, full resolution]",
-            schema.in_range(4, 512)),
-        Key("downscale", (int,), 2, "shrink both images this many times before matching",
-            schema.in_range(1, 8)),
+        Key("max_disparity", (int,), 128,
+            "largest disparity searched [px, full resolution]: f B / the nearest depth "
+            "(128 with f = 720 px and B = 0.12 m: 0.68 m)", schema.in_range(4, 512)),
+        Key("downscale", (int,), 3,
+            "shrink both images this many times before matching (3: 256 x 192, 25 pairs/s "
+            "on two cores; 2: 384 x 288, ~20)", schema.one_of(*FACTORS)),
         Key("window", (int,), 5, "correlation window side [px, odd]", schema.in_range(3, 31)),
     )
+
+    def inputs(self) -> tuple[str, ...]:
+        if self.spec.inputs:
+            return super().inputs()
+        return tuple(f"{self.prefix}/framegrabber/{self.params[side]}/{stream}"
+                     for side in ("left", "right") for stream in ("image", "camera_info"))
 
     def __init__(self, *args: Any) -> None:
         super().__init__(*args)
         self.infos = CameraInfos()
         self.waiting: dict[str, tuple[int, Any]] = {}
+        self._maps: dict[str, tuple[bytes, tuple[np.ndarray, np.ndarray]]] = {}
+
+    def _rectified(self, camera: str, message: Any) -> np.ndarray | None:
+        """The grey image of ``camera`` undistorted with its calibration, then shrunk."""
+        info = self.infos.get(camera)
+        if info is None:
+            return None
+        k, d, size = info
+        grey = images.to_grey(message)
+        if np.any(d):
+            ident = k.tobytes() + d.tobytes() + repr(size).encode()
+            cached = self._maps.get(camera)
+            if cached is None or cached[0] != ident:
+                cached = (ident, undistort_maps(k, d, size))
+                self._maps[camera] = cached
+            grey = undistort(grey, cached[1])
+        return downscale(grey, self.params["downscale"])
 
     def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         if self.infos.offer(key, msgtype, message) or msgtype != messages.IMAGE:
             return
         camera = camera_of(key)
+        if camera not in (self.params["left"], self.params["right"]):
+            return
         side = "left" if camera == self.params["left"] else "right"
         other = "right" if side == "left" else "left"
         partner = self.waiting.get(other)
@@ -60,19 +96,21 @@ class StereoWorker(Worker):
             return
         del self.waiting[other]
         left, right = (message, partner[1]) if side == "left" else (partner[1], message)
-        info = self.infos.get(self.params["left"])
-        if info is None:
+        grey_l = self._rectified(self.params["left"], left)
+        grey_r = self._rectified(self.params["right"], right)
+        if grey_l is None or grey_r is None:
             self.tally("no camera_info yet")
             return
         scale = self.params["downscale"]
-        grey_l = downscale(images.to_grey(left), scale)
-        grey_r = downscale(images.to_grey(right), scale)
         d = disparity(grey_l, grey_r, max(4, self.params["max_disparity"] // scale),
                       window=self.params["window"])
-        focal_px = info[0][0, 0] / scale
-        z = depth(d, focal_px, self.params["baseline_m"])
+        k = scaled_k(self.infos.get(self.params["left"])[0], scale)
+        z = depth(d, k[0, 0], self.params["baseline_m"])
         frame = left.header.frame_id
         self.publish("disparity", messages.IMAGE, images.message(d, "32FC1", stamp_ns, frame),
                      stamp_ns)
         self.publish("depth", messages.IMAGE, images.message(z, "32FC1", stamp_ns, frame),
                      stamp_ns)
+        self.publish("camera_info", messages.CAMERA_INFO,
+                     messages.camera_info(stamp_ns, frame, d.shape[1], d.shape[0], k[0, 0],
+                                          k[1, 1], k[0, 2], k[1, 2], np.zeros(5)), stamp_ns)

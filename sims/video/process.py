@@ -12,6 +12,7 @@ simulation clock's epoch go to the child, which builds the same
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing
 import os
 import queue
@@ -22,6 +23,7 @@ from sims.video.grabber_twin import CameraSpec, GrabberTwin
 from sims.world import World
 
 STOP_TIMEOUT_S = 5.0
+log = logging.getLogger(__name__)
 
 
 def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: int,
@@ -29,14 +31,21 @@ def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: 
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
+    parent = os.getppid()
     twin = GrabberTwin(name, path, spec, world, SimClock(start_mono_ns), seed=seed)
     twin.start()
     try:
-        while True:
-            command, args = commands.get()
+        while os.getppid() == parent:         # the daemon was killed: do not outlive it
+            try:
+                command, args = commands.get(timeout=1.0)
+            except queue.Empty:
+                continue
             if command == "stop":
                 break
-            getattr(twin, command)(*args)
+            try:
+                getattr(twin, command)(*args)
+            except Exception:  # noqa: BLE001 - a bad fault request must not kill the camera
+                log.exception("camera twin %s: %s%r failed", name, command, args)
     finally:
         twin.close()
 
@@ -70,10 +79,6 @@ class CameraProcess:
         self._commands.close()
         self._commands.join_thread()
         self._process.close()
-
-    @property
-    def alive(self) -> bool:
-        return self._process.pid is not None and self._process.is_alive()
 
     # --- faults, as GrabberTwin has them ------------------------------------------------
     def silence(self, seconds: float) -> None:

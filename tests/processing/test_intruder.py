@@ -348,3 +348,27 @@ def test_expected_area_and_first_frame():
     assert not first.alarm and first.gain == 1.0 and det.background is not None
     with pytest.raises(ValueError):
         IntruderDetector(0)
+
+
+def test_a_change_that_stays_put_is_absorbed_but_a_moving_one_is_not():
+    """A chair moved into view alarms, then becomes background after absorb_frames; a
+    person walking keeps the alarm on."""
+    from processing.intruder import IntruderDetector
+
+    rng = np.random.default_rng(5)
+    room = rng.uniform(0.3, 0.7, (120, 160)).astype(np.float32)
+
+    def frame(x0: int | None) -> np.ndarray:
+        img = room + rng.normal(0, 0.003, room.shape).astype(np.float32)
+        if x0 is not None:
+            img[40:100, x0:x0 + 30] = 0.05
+        return img
+
+    chair = IntruderDetector(min_area_px=500, absorb_frames=40)
+    chair.update(frame(None))
+    alarms = [chair.update(frame(60)).alarm for _ in range(60)]
+    assert all(alarms[:30]) and not any(alarms[45:])
+    walker = IntruderDetector(min_area_px=500, absorb_frames=40)
+    walker.update(frame(None))
+    moving = [walker.update(frame(10 + (k % 60) * 2)).alarm for k in range(60)]
+    assert np.mean(moving[5:]) > 0.9

@@ -116,7 +116,8 @@ def test_occluded_band_is_removed_and_the_rest_is_right() -> None:
     assert np.isnan(est[band]).mean() > 0.95
     scored = ~occluded & np.isfinite(truth)
     assert np.isfinite(est[scored]).mean() > 0.93        # density
-    # Measured: 0.05 % over 1 px, 0.01 % over 2 px (edge margins on); bounds with slack.
+    # Measured: 0.09 % over 1 px, 0.06 % over 2 px, density 96.7 % (edge margins on; 0.58 %
+    # and 0.53 % without); the bounds leave slack.
     assert _bad_rate(est, truth, scored, 1.0) < 0.003
     assert _bad_rate(est, truth, scored, 2.0) < 0.002
     # Without the edge margin, the windows straddling the box's edges do worse.
@@ -203,7 +204,8 @@ def test_depth_of_the_camera_model_is_z() -> None:
 
 @pytest.mark.parametrize("kwargs", [
     {"window": 4}, {"window": 1}, {"max_disparity": 0}, {"max_disparity": 40},
-    {"occlusion_cost": 0.0}, {"edge_margin": -1}, {"workers": 0},
+    {"occlusion_cost": 0.0}, {"edge_margin": -1}, {"workers": 0}, {"min_texture": -1.0},
+    {"lr_tolerance": float("nan")},
 ])
 def test_rejects_bad_arguments(kwargs: dict) -> None:
     img = np.zeros((20, 40), np.uint8)

@@ -100,7 +100,12 @@ def test_stereo_flow_and_undistort_on_the_moving_robot(stereo_robot):
     # flow: vectors on the grid, and while driving straight a finite time to contact
     flow = flows.snapshot()
     assert all(len(f.x) == len(f.vx) == len(f.valid) for f in flow)
-    assert any(math.isfinite(f.time_to_contact) and f.time_to_contact > 0 for f in flow)
+    # driving straight at 0.3 m/s: tau against the range ahead / speed. KNOWN GAP: on the
+    # twin's woven frames tau comes out ~2.3x short (6 s for 14 s); bounded here, not solved
+    taus = [(f.time_to_contact, true_range_ahead(daemon, messages.stamp_ns(f.header)) / 0.3)
+            for f in flow if math.isfinite(f.time_to_contact) and f.time_to_contact > 0]
+    assert taus
+    assert all(truth / 4 < tau < truth * 1.5 for tau, truth in taus)
     # undistortion: the same size, and no distortion left in the published calibration
     assert (ideal.snapshot()[-1].width, ideal.snapshot()[-1].height) == (768, 576)
     assert list(infos.snapshot()[-1].d) == [0.0] * 5
@@ -140,3 +145,32 @@ def test_intruder_worker_alarms_on_people_not_on_mice_or_the_lights():
     assert len(person) >= 5 and len(quiet) >= 30
     assert np.mean(person) >= 0.9                 # detection rate
     assert np.mean(quiet) <= 0.05                 # false alarms: mouse, lights off and on
+
+
+def test_landmarks_worker_finds_a_poster_at_several_distances():
+    """The red poster (0.4 x 0.5 m) straight ahead at 1.5, 2.5 and 3.5 m: 192, 115 and 82 px
+    wide; each distance matches a different one of the worker's windows."""
+    import cv2
+
+    from sims.world import World
+
+    static = World(default_world().segments)      # the robot stands still at the origin
+    cfg = parse({"worker": [{"name": "landmarks", "kind": "landmarks"}]}, "inline")
+    worker = worker_class("landmarks")(cfg, cfg.workers[0])
+    out = []
+    worker.publish = lambda stream, msgtype, message, stamp: out.append(message)
+    fmt = v.CaptureFormat(720, 576, "YUYV", v.FIELD_INTERLACED, 1440, 1440 * 576)
+    for distance in (1.5, 2.5, 3.5):
+        spec = CameraSpec(mount=(4.5, 4.0 - distance, math.pi / 2), height_m=0.65, colour=True)
+        top, bottom = CameraProducer(spec, static).fields(0, 0.0, 0.02, fmt)
+        yuyv = np.empty((576, 1440), np.uint8)
+        yuyv[0::2], yuyv[1::2] = top, bottom
+        bgr = cv2.cvtColor(yuyv.reshape(576, 720, 2), cv2.COLOR_YUV2BGR_YUYV)
+        out.clear()
+        worker.handle("p/framegrabber/camera_left/image", messages.IMAGE,
+                      images.message(bgr, "bgr8", 1, "cam"), 1)
+        found = {d.name: d for d in out[0].detections}
+        assert "red" in found and found["red"].score > 0.9
+        # the poster's centre is on the optical axis, at the camera's height
+        assert (found["red"].x, found["red"].y) == pytest.approx((359.5 + 0.5, 287.5), abs=4)
+        assert not {"green", "blue"} & {n for n, d in found.items() if d.score > 0.5}
