@@ -76,11 +76,14 @@ def subscribe_until(bus: BusConfig, key: str, n: int, on_sample, go=None,
         subscriber.undeclare()
 
 
-def raw_baseline(endpoint: str) -> list[float]:
+def raw_baseline(endpoint: str, rate_hz: float = RATE_HZ, count: int = COUNT,
+                 warmup: int = WARMUP, size: int = 64) -> list[float]:
+    """Put -> callback latencies [us] of raw Zenoh puts of ``size`` bytes from another
+    process, after ``warmup`` samples."""
     key = "bench/raw"
     pub = subprocess.Popen([sys.executable, "-m", "bench.raw_zenoh_pub", endpoint, key,
-                            str(RATE_HZ), str(COUNT + WARMUP)], cwd=ROOT, stdin=subprocess.PIPE,
-                           stdout=subprocess.PIPE, text=True)
+                            str(rate_hz), str(count + warmup), str(size)], cwd=ROOT,
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert pub.stdout is not None and pub.stdin is not None
     pub.stdout.readline()
     latencies: list[float] = []
@@ -94,9 +97,9 @@ def raw_baseline(endpoint: str) -> list[float]:
         pub.stdin.write("go\n")
         pub.stdin.flush()
 
-    subscribe_until(BusConfig(listen=(endpoint,)), key, COUNT + WARMUP, on_sample, go)
+    subscribe_until(BusConfig(listen=(endpoint,)), key, count + warmup, on_sample, go)
     pub.wait(timeout=30)
-    return latencies[WARMUP:]
+    return latencies[warmup:]
 
 
 def daemon_latency(endpoint: str) -> tuple[list[float], int]:

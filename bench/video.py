@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import tempfile
 import time
 from fractions import Fraction
@@ -26,8 +25,8 @@ import numpy as np
 
 from acquisition import messages
 from acquisition.config import BusConfig
-from bench.common import ROOT, free_port, measure_daemon, percentile, percept, stop
-from bench.latency import subscribe_until
+from bench.common import free_port, measure_daemon, percentile, percept, stop
+from bench.latency import raw_baseline, subscribe_until
 from drivers.video import convert
 from drivers.video.geometry import SquarePixelResampler
 from drivers.video.standards import BT601, PAL, active_window
@@ -153,27 +152,8 @@ def frame_latency(config: str, endpoint: str, count: int = 250) -> list[float]:
 
 
 def raw_latency(count: int = 250) -> list[float]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    key = "bench/raw_frame"
-    pub = subprocess.Popen([sys.executable, "-m", "bench.raw_zenoh_pub", endpoint, key, "25",
-                            str(count + 25), str(IMAGE_BYTES)], cwd=ROOT,
-                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    assert pub.stdout is not None and pub.stdin is not None
-    pub.stdout.readline()
-    latencies: list[float] = []
-
-    def on_sample(sample, now_ns) -> None:
-        sent = int.from_bytes(sample.payload.to_bytes()[:8], "little")
-        latencies.append((now_ns - sent) / 1e3)
-
-    def go() -> None:
-        time.sleep(0.5)
-        pub.stdin.write("go\n")
-        pub.stdin.flush()
-
-    subscribe_until(BusConfig(listen=(endpoint,)), key, count + 25, on_sample, go)
-    pub.wait(timeout=30)
-    return latencies[25:]
+    """The baseline: raw Zenoh puts of a frame's size at 25 Hz between two processes."""
+    return raw_baseline(f"tcp/127.0.0.1:{free_port()}", 25.0, count, 25, IMAGE_BYTES)
 
 
 def main() -> None:
