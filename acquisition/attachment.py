@@ -13,10 +13,11 @@ The GID is the first 16 bytes of BLAKE2b of the stream key, stable across restar
 from __future__ import annotations
 
 import hashlib
+import struct
 from dataclasses import dataclass
 
 import zenoh
-from zenoh.ext import Int64, z_deserialize, z_serialize
+from zenoh.ext import Int64, z_deserialize
 
 
 @dataclass(frozen=True)
@@ -31,10 +32,15 @@ def gid_for(key: str) -> bytes:
     return hashlib.blake2b(key.encode(), digest_size=16).digest()
 
 
+_HEAD = struct.Struct("<qqB")   # seq, time, the GID's LEB128 length (16)
+
+
 def encode(seq: int, time_ns: int, gid: bytes) -> bytes:
+    """The attachment's bytes: what ``z_serialize((Int64(seq), Int64(time_ns), gid))`` gives
+    (a test checks it), packed directly (0.1 us instead of 1 us: every sample carries one)."""
     if len(gid) != 16:
         raise ValueError(f"gid must be 16 bytes, got {len(gid)}")
-    return z_serialize((Int64(seq), Int64(time_ns), gid)).to_bytes()
+    return _HEAD.pack(seq, time_ns, 16) + gid
 
 
 def decode(data: bytes) -> Attachment:

@@ -32,9 +32,13 @@ class RateMeter:
         self._lock = threading.Lock()  # written by a supervisor, read by status threads
 
     def add(self, mono_ns: int) -> None:
+        times = self._times
         with self._lock:
-            self._times.append(mono_ns)
-            self._trim(mono_ns)
+            times.append(mono_ns)
+            # _trim, inline: called for every reading (2 000 a second with two CAN encoders)
+            oldest = mono_ns - self.window_ns
+            while times[0] < oldest:
+                times.popleft()
 
     def _trim(self, now_ns: int) -> None:
         while self._times and now_ns - self._times[0] > self.window_ns:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 from acquisition.errors import AcquisitionError
 
@@ -36,9 +36,9 @@ KINDS: dict[str, str] = {
 }
 
 
-@dataclass(frozen=True)
-class Publication:
-    """One message a measurement turns into: stream name, ROS type, message, stamp."""
+class Publication(NamedTuple):
+    """One message a measurement turns into: stream name, ROS type, message, stamp.
+    (A named tuple: one per published message, the cheaper immutable object to build.)"""
 
     stream: str
     msgtype: str

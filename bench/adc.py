@@ -257,7 +257,7 @@ def main() -> None:
     print(f"{f'pulsed, a tree that answers at once ({static_rate:.0f}/s)':<48} "
           f"{100 * r['static']:>6.2f} %   (no twin hand-off per read)")
     print(f"{'one timer wake-up on this machine':<48} {wakeup_cost_us():>6.1f} us CPU "
-          "(pulsed: 2 a measurement, continuous: 1)")
+          "(two heads: pulsed 1.5 a measurement, continuous 0.5)")
     bad = [d["name"] for d in devices if d["state"] != "STREAMING"]
     if bad or not devices:
         print(f"WARNING: not streaming: {bad or 'no devices'}")

@@ -23,6 +23,7 @@ class GpioLine:
         self.active_low = active_low
         self.level: bool | None = None   # last level set (True: active)
         self._fd: int | None = None
+        self._text = (b"1\n", b"0\n") if active_low else (b"0\n", b"1\n")  # [inactive, active]
 
     def open(self) -> None:
         try:
@@ -38,9 +39,8 @@ class GpioLine:
         if self._fd is None:
             raise TransportError(f"GPIO line {self.value_path} is not open")
         self.level = on
-        level = on != self.active_low
         try:
-            os.pwrite(self._fd, b"1\n" if level else b"0\n", 0)
+            os.pwrite(self._fd, self._text[on], 0)
         except OSError as exc:
             if exc.errno in (errno.ENODEV, errno.ENOENT):
                 raise DeviceNotFound(f"GPIO line {self.value_path} went away") from exc

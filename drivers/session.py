@@ -9,12 +9,15 @@ device for a MaxBotix ranger, up to sixteen for an SRF02 line. The supervisor ca
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One typed measurement from the device called ``channel``."""
+class Measurement(NamedTuple):
+    """One typed measurement from the device called ``channel``.
+
+    Immutable, a named tuple (not a frozen dataclass): sessions build one per reading, 2 000
+    a second with two CAN encoders, and a tuple is the cheaper object to build.
+    """
 
     channel: str
     value: Any

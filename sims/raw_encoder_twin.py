@@ -94,6 +94,10 @@ class RawEncoderTwin(threading.Thread):
                 self.frames_sent += 1
             except can.CanError:
                 self.dropped += 1
+            # the node listens to nothing, but a virtual channel queues every other node's
+            # frames for it without bound (0.5 MB/s with two 1 kHz nodes): let them go
+            while self.bus.recv(0) is not None:
+                pass
 
     def close(self) -> None:
         self.stop_event.set()

@@ -147,6 +147,7 @@ def counts_per_rev(device: DeviceConfig) -> int:
 
 
 STATUS_PERIOD_NS = 100_000_000
+JOINT_STATE = messages.JOINT_STATE
 
 
 class CanEncoderKind:
@@ -154,7 +155,8 @@ class CanEncoderKind:
     keys = RAW_KEYS
 
     def __init__(self) -> None:
-        self._last_status: dict[str, tuple[int, tuple[Any, int]]] = {}
+        self._last_status: dict[str, tuple[int, Any, int]] = {}   # stamp, status, jumps
+        self._writers: dict[tuple[str, str], fast_cdr.JointStateWriter] = {}
 
     def codec(self, device: DeviceConfig) -> RawEncoderCodec:
         q = device.params
@@ -225,15 +227,18 @@ class CanEncoderKind:
                         to_wall_ns: Callable[[int], int]) -> list[Publication]:
         stamp = to_wall_ns(value.stamp_mono_ns)
         # the 1 kHz stream: CDR written directly (byte for byte what rosbags writes)
-        joint_state = fast_cdr.joint_state(stamp, device.frame_id, (value.joint,),
-                                           (value.position_rad,), (value.velocity_rad_s,))
-        out = [Publication("joint_state", messages.JOINT_STATE, joint_state, stamp)]
+        writer = self._writers.get((device.frame_id, value.joint))
+        if writer is None:
+            writer = self._writers[device.frame_id, value.joint] = fast_cdr.JointStateWriter(
+                device.frame_id, (value.joint,))
+        out = [Publication("joint_state", JOINT_STATE, writer.pack_one(
+            stamp, value.position_rad, value.velocity_rad_s), stamp)]
         # the status at most 10 times a second, and whenever it changes
         key = device.name
         previous = self._last_status.get(key)
         if (previous is None or value.stamp_mono_ns - previous[0] >= STATUS_PERIOD_NS
-                or previous[1] != (value.status, value.jumps)):
-            self._last_status[key] = (value.stamp_mono_ns, (value.status, value.jumps))
+                or previous[1] != value.status or previous[2] != value.jumps):
+            self._last_status[key] = (value.stamp_mono_ns, value.status, value.jumps)
             status = messages.TYPESTORE.types[messages.ENCODER_STATUS](
                 header=messages.header(stamp, device.frame_id), joint=value.joint,
                 status=int(value.status), raw=value.raw, counts=value.counts,

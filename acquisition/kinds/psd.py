@@ -5,7 +5,11 @@ Streams:
 
 * ``psd``: ``spot`` (``percept_msgs/msg/PsdSpot``: position, currents, quality, status) and,
   when a triangulation geometry is configured (``baseline_m`` > 0), ``range``
-  (``sensor_msgs/msg/Range``, INFRARED, REP 117 encoded).
+  (``sensor_msgs/msg/Range``, INFRARED, REP 117 encoded), both for every measurement.
+  Decision: a range without a distance is published too (+inf clears the beam, -inf warns
+  of something too near, NaN says the reading is invalid); a subscriber that skips them can,
+  one that needs them could not get them back. Both are written as CDR directly
+  (:mod:`acquisition.fast_cdr`).
 * ``ir_ranger``: ``range`` (``sensor_msgs/msg/Range``, INFRARED), one per sensor update.
 
 The converter keys are in :mod:`acquisition.kinds.adc`.
@@ -15,9 +19,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from acquisition import messages, schema
+from acquisition import fast_cdr, messages, schema
 from acquisition.config import Config, DeviceConfig
 from acquisition.errors import ConfigError
 from acquisition.kinds.adc import (
@@ -153,9 +158,21 @@ class _AdcKind:
 
 
 # --- psd ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Ranging:
+    geometry: Triangulation
+    near_m: float
+    far_m: float
+    field_of_view_rad: float
+    length_m: float
+
+
 class PsdKind(_AdcKind):
     name = "psd"
     keys = PSD_KEYS
+
+    def __init__(self) -> None:
+        self._ranging_cache: dict[str, tuple[DeviceConfig, _Ranging | None]] = {}
 
     def geometry(self, device: DeviceConfig) -> Triangulation | None:
         q = device.params
@@ -227,28 +244,41 @@ class PsdKind(_AdcKind):
         return PsdSession(adc, sensors, devices[0].params["rate_hz"],
                           devices[0].params["settle_s"], stop=ctx.stop)
 
-    def to_publications(self, device: DeviceConfig, value: PsdReading,
-                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
-        stamp = to_wall_ns(value.stamp_mono_ns)
-        spot = messages.TYPESTORE.types[messages.PSD_SPOT](
-            header=messages.header(stamp, device.frame_id), status=int(value.status),
-            pulsed=value.pulsed, position=value.position_m, current1=value.current1_a,
-            current2=value.current2_a, total_current=value.total_current_a,
-            background_current=value.background_a, quality=value.quality,
-            distance=value.range_m, temperature=value.temperature_c)
-        out = [Publication("spot", messages.PSD_SPOT, spot, stamp)]
+    def _ranging(self, device: DeviceConfig) -> _Ranging | None:
+        """The device's geometry and Range limits, worked out at its first reading (by the
+        config object: a reload brings new ones)."""
+        cached = self._ranging_cache.get(device.name)
+        if cached is not None and cached[0] is device:
+            return cached[1]
         geometry = self.geometry(device)
+        ranging = None
         if geometry is not None:
             q = device.params
             near, far = geometry.limits(q["length_m"])
+            ranging = _Ranging(geometry, near, min(far, 1e3),
+                               math.radians(q["field_of_view_deg"]), q["length_m"])
+        self._ranging_cache[device.name] = (device, ranging)
+        return ranging
+
+    def to_publications(self, device: DeviceConfig, value: PsdReading,
+                        to_wall_ns: Callable[[int], int]) -> list[Publication]:
+        # CDR written directly (fast_cdr: the bytes rosbags makes of these messages)
+        stamp = to_wall_ns(value.stamp_mono_ns)
+        spot = fast_cdr.psd_spot(
+            stamp, device.frame_id, value.status, value.pulsed, value.position_m,
+            value.current1_a, value.current2_a, value.total_current_a, value.background_a,
+            value.quality, value.range_m, value.temperature_c)
+        out = [Publication("spot", messages.PSD_SPOT, spot, stamp)]
+        ranging = self._ranging(device)
+        if ranging is not None:
             variance = 0.0
             if value.range_status is not None and math.isfinite(value.range_m):
                 # position noise ~ L dI/I0; take 1:10^4 of L at quality 1, scaled by 1/quality
-                sigma_x = q["length_m"] * 1e-4 / max(value.quality, 0.05)
-                variance = geometry.resolution(value.range_m, sigma_x) ** 2
-            out.append(Publication("range", messages.RANGE, _range_message(
-                device, stamp, value.range_m, q["field_of_view_deg"], near, min(far, 1e3),
-                variance), stamp))
+                sigma_x = ranging.length_m * 1e-4 / max(value.quality, 0.05)
+                variance = ranging.geometry.resolution(value.range_m, sigma_x) ** 2
+            out.append(Publication("range", messages.RANGE, fast_cdr.range_message(
+                stamp, device.frame_id, messages.Range.INFRARED, ranging.field_of_view_rad,
+                ranging.near_m, ranging.far_m, value.range_m, variance), stamp))
         return out
 
     def status_fields(self, device: DeviceConfig, value: PsdReading) -> dict[str, Any]:

@@ -13,20 +13,23 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 CHANNEL_RE = re.compile(r"^voltage(\d+)(?:-voltage(\d+))?$")
 
 
-@dataclass(frozen=True)
-class AdcSample:
-    """One conversion of one channel."""
+class AdcSample(NamedTuple):
+    """One conversion of one channel (a NamedTuple: immutable, and made for every conversion
+    at a third of a frozen dataclass's cost)."""
 
     channel: str          # IIO-style name: "voltage0", "voltage0-voltage1"
     raw: int              # the converter's code, signed where the device is
     volts: float          # (raw + offset) * scale [V]
     saturated: bool       # raw at a limit: volts is a bound, not a measurement
     stamp_mono_ns: int    # end of the conversion, best estimate [CLOCK_MONOTONIC ns]
+
+
+_new_tuple = tuple.__new__   # a NamedTuple from its fields in order, without its __new__
 
 
 @dataclass(frozen=True)
@@ -46,7 +49,11 @@ class ChannelScale:
         return raw >= self.raw_max or (self.raw_min < 0 and raw <= self.raw_min)
 
     def sample(self, channel: str, raw: int, stamp_mono_ns: int) -> AdcSample:
-        return AdcSample(channel, raw, self.volts(raw), self.saturated(raw), stamp_mono_ns)
+        # volts() and saturated() written out, the tuple made directly: this runs for every
+        # conversion
+        return _new_tuple(AdcSample, (
+            channel, raw, (raw + self.offset) * self.scale_v,
+            raw >= self.raw_max or (self.raw_min < 0 and raw <= self.raw_min), stamp_mono_ns))
 
 
 def parse_channel(name: str) -> tuple[int, int | None]:

@@ -1,7 +1,12 @@
 """Linux IIO backend: one-shot reads through sysfs, buffered capture through ``/dev/iio:deviceN``.
 
 The kernel driver owns the converter (bus, timing, gain); we read its attributes
-(``Documentation/ABI/testing/sysfs-bus-iio``), each with a fresh open, as text::
+(``Documentation/ABI/testing/sysfs-bus-iio``) as text, each with a fresh open, except the
+``_raw`` value of a one-shot read: its file stays open from the channel's first read to
+:meth:`IioAdc.close`, and each read is one ``pread`` at offset 0, which makes sysfs call the
+driver's ``read_raw`` again (a conversion), as a fresh open would, for a third of the system
+calls. A ``_raw`` that cannot be re-read (a FIFO, as the twin's are: the open is its read
+request) is opened afresh for every read::
 
     iio:deviceN/name                         the driver's name ("ads1015", also for an ADS1115)
     iio:deviceN/in_voltage0_raw              code of input 0 against ground
@@ -42,6 +47,7 @@ import math
 import os
 import re
 import select
+import stat
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -246,6 +252,26 @@ def _read_attr(path: str) -> str:
     return data.decode("ascii", "replace")
 
 
+def _read_fresh(path: str) -> bytes:
+    """One read of a ``_raw`` from a fresh open: for a file that cannot be re-read (a FIFO)."""
+    fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    try:
+        return os.read(fd, 4096)
+    finally:
+        os.close(fd)
+
+
+class _Raw:
+    """A channel's ``_raw`` file as :meth:`IioAdc.read` uses it."""
+
+    __slots__ = ("fd", "path", "scale")
+
+    def __init__(self, path: str, scale: ChannelScale, fd: int) -> None:
+        self.path = path
+        self.scale = scale
+        self.fd = fd            # held open and re-read with pread; -1: opened per read
+
+
 def _write_attr(path: str, value: str) -> None:
     """Write one attribute (as ``echo value > path`` does); it must already exist."""
     try:
@@ -383,6 +409,7 @@ class IioAdc:
         self._path: str | None = None
         self._channels: tuple[str, ...] = ()
         self._scales: dict[str, ChannelScale] = {}
+        self._raws: dict[str, _Raw] = {}
         self._stream: _Stream | None = None
 
     # -- one-shot ------------------------------------------------------------------------
@@ -415,6 +442,10 @@ class IioAdc:
     def close(self) -> None:
         with contextlib.suppress(DriverError):
             self.stop_stream()
+        raws, self._raws = self._raws, {}
+        for raw in raws.values():
+            if raw.fd >= 0:
+                os.close(raw.fd)
         self._path = None
 
     def channels(self) -> tuple[str, ...]:
@@ -430,14 +461,43 @@ class IioAdc:
 
     def read(self, channel: str) -> AdcSample:
         """One conversion: read ``in_<channel>_raw``, stamped when the read returned."""
+        raw = self._raws.get(channel)
+        if raw is None:
+            raw = self._open_raw(channel)
+        try:
+            data = os.pread(raw.fd, 4096, 0) if raw.fd >= 0 else _read_fresh(raw.path)
+        except OSError as exc:
+            if exc.errno != errno.ESPIPE:
+                raise errno_error(raw.path, exc) from exc
+            os.close(raw.fd)                    # not seekable after all: open per read
+            raw.fd = -1
+            return self.read(channel)
+        stamp = time.monotonic_ns()
+        try:
+            code = int(data)
+        except ValueError:
+            if not data:
+                # the kernel says EBUSY while a buffered capture runs; a twin can only go
+                # silent
+                raise TransportError(f"{raw.path}: no value (device busy: a buffered "
+                                     "capture running?)") from None
+            raise ProtocolError(f"{raw.path}: {data.decode('ascii', 'replace')!r} is not an "
+                                "integer") from None
+        return raw.scale.sample(channel, code, stamp)
+
+    def _open_raw(self, channel: str) -> _Raw:
+        """The channel's ``_raw`` at its first read: held open unless it is a FIFO, which a
+        reader must open afresh for each value (opening it is already a read request)."""
         scale = self.scale(channel)
         path = os.path.join(self._require_path(), f"in_{channel}_raw")
-        text = _read_attr(path)
-        stamp = time.monotonic_ns()
-        if not text:
-            # the kernel says EBUSY while a buffered capture runs; a twin can only go silent
-            raise TransportError(f"{path}: no value (device busy: a buffered capture running?)")
-        return scale.sample(channel, _parse_int(path, text), stamp)
+        fd = -1
+        try:
+            if not stat.S_ISFIFO(os.stat(path).st_mode):
+                fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError as exc:
+            raise errno_error(path, exc) from exc
+        raw = self._raws[channel] = _Raw(path, scale, fd)
+        return raw
 
     # -- buffered capture ------------------------------------------------------------------
 

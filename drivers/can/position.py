@@ -28,6 +28,11 @@ class Unwrapper:
     ``max_step`` (counts per frame, None: no limit) is the largest plausible step.
     """
 
+    # fed 1 000 times a second per encoder: attributes in slots, not a dict, are fewer
+    # cache lines to fetch after each sleep
+    __slots__ = ("modulus", "max_step", "_half", "total", "jumps", "wraps", "_last",
+                 "_rejected_in_a_row")
+
     def __init__(self, modulus: int, max_step: int | None = None) -> None:
         if modulus < 2:
             raise ValueError(f"modulus must be at least 2, got {modulus}")

@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from drivers.can.gray import gray_decode
 from drivers.errors import ProtocolError
 
 STANDARD_ID_MAX = 0x7FF            # 11-bit identifier
@@ -30,7 +29,7 @@ MAX_DATA = 8                       # classic CAN data bytes
 MODES = ("quadrature", "gray", "binary")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class RawLayout:
     """An unsigned ``width``-byte field at byte ``offset`` of frames with identifier ``can_id``.
 
@@ -111,6 +110,9 @@ class RawEncoderCodec:
     with the same ``modulus`` for a continuous count.
     """
 
+    __slots__ = ("mode", "counter_bits", "single_turn_bits", "multi_turn_bits", "bits",
+                 "_mask", "_gray", "_folds")
+
     def __init__(
         self,
         mode: str,
@@ -140,6 +142,7 @@ class RawEncoderCodec:
         self.bits = bits
         self._mask = (1 << bits) - 1
         self._gray = mode == "gray"
+        self._folds = tuple(shift for shift in (32, 16, 8, 4, 2, 1) if shift < bits)
 
     @property
     def modulus(self) -> int:
@@ -158,4 +161,9 @@ class RawEncoderCodec:
     def decode(self, field: int) -> int:
         """Counts (0..modulus-1) of the position field, masked to the code width."""
         field &= self._mask
-        return gray_decode(field) if self._gray else field
+        if self._gray:
+            # drivers.can.gray.gray_decode's XOR-fold, inline (a call less a frame), without
+            # the folds a value of this width does not need
+            for shift in self._folds:
+                field ^= field >> shift
+        return field

@@ -11,6 +11,10 @@ frame period (frames read in one batch carry no timing); stamps never go backwar
 count difference over the stamp difference of the last two accepted frames.
 
 Stamp: receive time minus ``latency_s`` (the frame's wire time plus the adapter's delay).
+
+Over slcan every frame the adapter's port holds is taken in one read and parsed without a
+python-can ``Message`` (:meth:`~drivers.can.bus.BufferedSlcanBus.recv_data_frames`), the ids
+picked here; other interfaces go through python-can's ``recv`` and its filters.
 """
 
 from __future__ import annotations
@@ -31,9 +35,11 @@ from drivers.errors import ProtocolError, TransportError
 from drivers.session import ChannelStats, Measurement
 
 RESYNC_AFTER = 3   # consecutive rejected frames that agree: the position really moved
+TAU = math.tau
+OK, JUMP = EncoderStatus.OK, EncoderStatus.JUMP
 
 
-@dataclass
+@dataclass(slots=True)
 class RawEncoder:
     """One raw-frame encoder: its frame, its code, its calibration."""
 
@@ -53,9 +59,15 @@ class RawEncoder:
     rejected: list[int] = field(default_factory=list)   # raw values rejected in a row
     last_stamp_ns: int = 0
     velocity: float = 0.0
+    latency_ns: int = field(init=False)   # latency_s, the sign invert gives, the layout's
+    sign: float = field(init=False)       # id kind: worked out once
+    extended: bool = field(init=False)
 
     def __post_init__(self) -> None:
         self.unwrapper = Unwrapper(self.codec.modulus, self.max_step)
+        self.latency_ns = int(self.latency_s * 1e9)
+        self.sign = -1.0 if self.invert else 1.0
+        self.extended = self.layout.extended
 
 
 class RawEncoderSession:
@@ -69,12 +81,14 @@ class RawEncoderSession:
         self.channels = tuple(e.name for e in encoders)
         self.stop = stop or threading.Event()
         self.bus: can.BusABC | None = None
+        self._recv_data_frames: Callable[[float], list[tuple[int, bool, bytes]]] | None = None
 
     def open(self) -> None:
         filters = [{"can_id": e.layout.can_id, "extended": e.layout.extended,
                     "can_mask": 0x1FFFFFFF if e.layout.extended else 0x7FF}
                    for e in self.encoders.values()]
         self.bus = self.open_bus(can_filters=filters)
+        self._recv_data_frames = getattr(self.bus, "recv_data_frames", None)
         for encoder in self.encoders.values():
             # a reconnect starts a fresh count: the frames missed in between are unknown
             encoder.unwrapper.reset()
@@ -95,8 +109,27 @@ class RawEncoderSession:
         return encoder.stats
 
     def poll(self) -> list[Measurement]:
-        if self.bus is None:
+        bus = self.bus
+        if bus is None:
             raise TransportError("bus not open")
+        recv_data_frames = self._recv_data_frames
+        if recv_data_frames is not None:
+            # slcan: every frame the port holds, parsed at once, no python-can Message each
+            try:
+                frames = recv_data_frames(0.1)
+            except (can.CanError, OSError) as exc:
+                raise TransportError(f"CAN receive failed: {exc}") from exc
+            receive = time.monotonic_ns()
+            encoders, reading_of = self.encoders, self._reading
+            readings: list[Measurement] = []
+            for can_id, extended, data in frames:
+                # python-can's filters are not applied on this path: pick our frames here
+                encoder = encoders.get(can_id)
+                if encoder is not None and encoder.extended == extended:
+                    reading = reading_of(encoder, data, receive)
+                    if reading is not None:
+                        readings.append(reading)
+            return readings
         try:
             message = self.bus.recv(timeout=0.1)
         except (can.CanError, OSError) as exc:
@@ -125,54 +158,60 @@ class RawEncoderSession:
         return True
 
     def _decode(self, message: can.Message, receive_ns: int) -> Measurement | None:
+        """A frame python-can received (and filtered): its encoder's reading, or None."""
         encoder = self.encoders.get(message.arbitration_id)
         if encoder is None or message.is_remote_frame or message.is_error_frame:
             return None
+        return self._reading(encoder, bytes(message.data), receive_ns)
+
+    def _reading(self, encoder: RawEncoder, data: bytes, receive_ns: int) -> Measurement | None:
+        """The reading of one of ``encoder``'s frames, or None (a frame of the wrong
+        length)."""
         try:
-            field_value = encoder.layout.extract(bytes(message.data))
+            field_value = encoder.layout.extract(data)
         except ProtocolError:
             encoder.stats.bad_frames += 1
             return None
         raw = encoder.codec.decode(field_value)
-        counts = encoder.unwrapper.feed(raw)
+        unwrapper = encoder.unwrapper
+        counts = unwrapper.feed(raw)
         if counts is None:
             encoder.rejected.append(raw)
             del encoder.rejected[:-RESYNC_AFTER]
             if len(encoder.rejected) == RESYNC_AFTER and self._agree(encoder):
                 # the rejected frames agree with each other: the shaft really is elsewhere
                 # (frames were lost, the node restarted): take the new position, count it
-                counts = encoder.unwrapper.resync(raw)
+                counts = unwrapper.resync(raw)
                 encoder.stats.extra["resyncs"] = encoder.stats.extra.get("resyncs", 0) + 1
                 encoder.rejected.clear()
                 encoder._last = None
-        else:
+        elif encoder.rejected:
             encoder.rejected.clear()
         # frames read in one batch share a receive time: keep each encoder's stamps rising
-        stamp = max(receive_ns - int(encoder.latency_s * 1e9), encoder.last_stamp_ns + 1)
+        stamp = receive_ns - encoder.latency_ns
+        if stamp <= encoder.last_stamp_ns:
+            stamp = encoder.last_stamp_ns + 1
         encoder.last_stamp_ns = stamp
-        status = EncoderStatus.OK
+        sign = encoder.sign
+        velocity = encoder.velocity
         if counts is None:
             encoder.stats.bad_frames += 1
-            status = EncoderStatus.JUMP
-            counts = encoder.unwrapper.total
+            status = JUMP
+            counts = unwrapper.total
         else:
             encoder.stats.frames += 1
-        sign = -1.0 if encoder.invert else 1.0
-        velocity = encoder.velocity
-        if status is EncoderStatus.OK:
-            if encoder._last is None:
+            status = OK
+            last = encoder._last
+            if last is None:
                 encoder._last = (counts, stamp)
             else:
                 # over at least half a period: frames of one batch carry no timing
-                dt = (stamp - encoder._last[1]) / 1e9
+                dt = (stamp - last[1]) / 1e9
                 if dt >= encoder.period_s / 2:
-                    velocity = sign * (counts - encoder._last[0]) * math.tau / (
+                    velocity = encoder.velocity = sign * (counts - last[0]) * TAU / (
                         encoder.counts_per_rev * dt)
                     encoder._last = (counts, stamp)
-        encoder.velocity = velocity
         return Measurement(encoder.name, EncoderReading(
-            joint=encoder.joint, position_rad=sign * counts * math.tau / encoder.counts_per_rev,
-            velocity_rad_s=velocity, raw=raw, counts=counts,
-            counts_per_rev=encoder.counts_per_rev, status=status,
-            jumps=encoder.unwrapper.jumps, wraps=encoder.unwrapper.wraps, emergency_code=0,
-            stamp_mono_ns=stamp, receive_mono_ns=receive_ns))
+            encoder.joint, sign * counts * TAU / encoder.counts_per_rev, velocity, raw,
+            counts, encoder.counts_per_rev, status, unwrapper.jumps, unwrapper.wraps, 0,
+            stamp, receive_ns))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
 class EncoderStatus(enum.IntEnum):
@@ -15,14 +15,15 @@ class EncoderStatus(enum.IntEnum):
     EMERGENCY = 3     # the node sent an EMCY with a non-zero code
 
 
-@dataclass(frozen=True)
-class EncoderReading:
+class EncoderReading(NamedTuple):
     """One position of one shaft.
 
     ``position_rad`` is continuous (multi-turn, unwrapped) from the first frame or the
     device's absolute zero; ``velocity_rad_s`` from the device (CiA 406 speed) or from the
     last two frames; ``raw`` the value as the frame carried it, ``counts`` the continuous
-    count. Stamps in CLOCK_MONOTONIC ns.
+    count. Stamps in CLOCK_MONOTONIC ns. Immutable; a named tuple rather than a frozen
+    dataclass, which sets its twelve fields one ``object.__setattr__`` call at a time: an
+    encoder at 1 kHz builds a thousand of these a second.
     """
 
     joint: str

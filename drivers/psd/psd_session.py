@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from drivers.adc.base import AdcBackend, AdcSample
 from drivers.errors import DriverError, UnsupportedSetting
@@ -34,6 +35,8 @@ from drivers.gpio import GpioLine
 from drivers.psd.position import EDGE_FRACTION, DarkCurrent, Triangulation, quality, spot_position
 from drivers.reading import RangeStatus
 from drivers.session import ChannelStats, Measurement
+
+SHORT_WAIT_NS = 100_000_000   # waits up to this long sleep; longer ones wait on the stop event
 
 
 class PsdStatus(enum.IntEnum):
@@ -62,9 +65,9 @@ class PsdSensor:
     temperature_c: Callable[[], float] = lambda: 25.0
 
 
-@dataclass(frozen=True)
-class PsdReading:
-    """One measurement: currents [A], position [m], REP 117 range [m] (NaN: no geometry)."""
+class PsdReading(NamedTuple):
+    """One measurement: currents [A], position [m], REP 117 range [m] (NaN: no geometry).
+    A NamedTuple: immutable, and cheaper to make than a frozen dataclass."""
 
     status: PsdStatus
     position_m: float
@@ -173,8 +176,15 @@ class PsdSession:
 
     def poll(self) -> list[Measurement]:
         wait_ns = self._next_ns - time.monotonic_ns()
-        if wait_ns > 0 and self.stop.wait(wait_ns / 1e9):
-            return []
+        if wait_ns > 0:
+            # a short wait is a plain sleep (no Condition and lock a call, as Event.wait
+            # makes): a stop is then seen at most SHORT_WAIT_NS late
+            if wait_ns > SHORT_WAIT_NS:
+                self.stop.wait(wait_ns / 1e9)
+            else:
+                time.sleep(wait_ns / 1e9)
+            if self.stop.is_set():
+                return []
         out = [Measurement(s.name, self.measure(s)) for s in self.sensors]
         self._next_ns += self.period_ns
         now = time.monotonic_ns()
@@ -195,27 +205,27 @@ class PsdSession:
             off_for_s = (time.monotonic_ns() - self._off_since_ns.get(sensor.name, 0)) / 1e9
             if off_for_s < self.settle_s:
                 self.sleep(self.settle_s - off_for_s)
-            off1, off2 = self._pair(sensor)
+            read = self.adc.read
+            off1, off2 = read(sensor.channel1), read(sensor.channel2)
             sensor.emitter.set(True)
             try:
                 self.sleep(self.settle_s)
-                on1, on2 = self._pair(sensor)
+                on1, on2 = read(sensor.channel1), read(sensor.channel2)
             finally:
                 # never leave a pulse-rated emitter on through a bus error and the back-off
                 sensor.emitter.set(False)
                 self._off_since_ns[sensor.name] = time.monotonic_ns()
-            samples = (on1, on2, off1, off2)
+            saturated = on1.saturated or on2.saturated or off1.saturated or off2.saturated
             signal1 = (on1.volts - off1.volts) / r
             signal2 = (on2.volts - off2.volts) / r
             background = (off1.volts + off2.volts) / r
         else:
             on1, on2 = self._pair(sensor)
-            samples = (on1, on2)
+            saturated = on1.saturated or on2.saturated
             dark1, dark2 = sensor.dark.at(temperature)
             signal1 = on1.volts / r - dark1
             signal2 = on2.volts / r - dark2
             background = dark1 + dark2
-        saturated = any(s.saturated for s in samples)
         reading = interpret(sensor, signal1, signal2, background, saturated,
                             sensor.emitter is not None, temperature,
                             (on1.stamp_mono_ns + on2.stamp_mono_ns) // 2, time.monotonic_ns())

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import zenoh
+from zenoh.ext import Int64, z_serialize
 
 from acquisition import attachment, messages
 
@@ -45,6 +46,8 @@ def test_attachment_is_rmw_zenoh_layout():
     assert raw[:8] == (7).to_bytes(8, "little")
     assert raw[8:16] == (1_700_000_000_000_000_001).to_bytes(8, "little")
     assert raw[16] == 16 and raw[17:] == gid
+    # packed directly: byte for byte what zenoh's serializer writes
+    assert raw == z_serialize((Int64(7), Int64(1_700_000_000_000_000_001), gid)).to_bytes()
     assert attachment.decode(raw) == attachment.Attachment(7, 1_700_000_000_000_000_001, gid)
     with pytest.raises(ValueError):
         attachment.decode(raw[:-1])

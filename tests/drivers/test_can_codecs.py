@@ -216,6 +216,15 @@ def test_codec_gray_multi_turn_reference() -> None:
     assert split_turns(position, 13) == (1374, 291)
 
 
+@given(st.integers(1, 64), st.data())
+def test_codec_gray_decodes_as_gray_decode_at_every_width(bits: int, data) -> None:
+    single = min(bits, 32)
+    codec = RawEncoderCodec("gray", single_turn_bits=single, multi_turn_bits=bits - single)
+    value = data.draw(st.integers(0, (1 << bits) - 1))
+    assert codec.decode(value) == gray_decode(value)
+    assert codec.decode(gray_encode(value)) == value
+
+
 def test_codec_masks_to_code_width() -> None:
     gray = RawEncoderCodec("gray", single_turn_bits=13, multi_turn_bits=12)
     assert gray.decode(0xFE00_0000 | gray_encode(0xABC123)) == 0xABC123
