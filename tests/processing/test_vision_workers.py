@@ -100,8 +100,9 @@ def test_stereo_flow_and_undistort_on_the_moving_robot(stereo_robot):
     # flow: vectors on the grid, and while driving straight a finite time to contact
     flow = flows.snapshot()
     assert all(len(f.x) == len(f.vx) == len(f.valid) for f in flow)
-    # driving straight at 0.3 m/s: tau against the range ahead / speed. KNOWN GAP: on the
-    # twin's woven frames tau comes out ~2.3x short (6 s for 14 s); bounded here, not solved
+    # driving straight at 0.3 m/s: tau against the range ahead / speed. KNOWN GAP: tau comes
+    # out ~2.5x short (6 s for 14 s; the nearer side walls and floor bias the whole-field fit,
+    # README); bounded here, not solved
     taus = [(f.time_to_contact, true_range_ahead(daemon, messages.stamp_ns(f.header)) / 0.3)
             for f in flow if math.isfinite(f.time_to_contact) and f.time_to_contact > 0]
     assert taus
