@@ -118,6 +118,21 @@ def security_scenario(room: World) -> Scenario:
         dark=((26.0, 30.0, 0.3),))
 
 
+def _face_hits(dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, centre: np.ndarray,
+               face: np.ndarray, height_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ray parameter, hit) of rays from ``centre`` along (dx, dy, dz) with the vertical face
+    over segment ``face`` = [x1, y1, x2, y2] from the floor up to ``height_m``."""
+    x1, y1, x2, y2 = face
+    ex, ey = x2 - x1, y2 - y1
+    wx, wy = x1 - centre[0], y1 - centre[1]
+    denom = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (wx * ey - wy * ex) / denom
+        s = (wx * dy - wy * dx) / denom
+    z = centre[2] + lam * dz
+    return lam, (lam > 0) & (s >= 0) & (s <= 1) & (z >= 0) & (z <= height_m)
+
+
 def paint_movers(image: np.ndarray, rays_world: np.ndarray, centre: np.ndarray,
                  room_range: np.ndarray, movers: Sequence[Mover], t: float,
                  gain: float) -> int:
@@ -133,16 +148,11 @@ def paint_movers(image: np.ndarray, rays_world: np.ndarray, centre: np.ndarray,
             continue
         best = np.full(dx.shape, np.inf)
         shade = np.zeros(dx.shape)
-        for x1, y1, x2, y2 in faces:
-            ex, ey = x2 - x1, y2 - y1
-            wx, wy = x1 - centre[0], y1 - centre[1]
-            denom = dx * ey - dy * ex
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lam = (wx * ey - wy * ex) / denom
-                s = (wx * dy - wy * dx) / denom
-            z = centre[2] + lam * dz
-            hit = (lam > 0) & (s >= 0) & (s <= 1) & (z >= 0) & (z <= mover.height_m)
+        for face in faces:
+            lam, hit = _face_hits(dx, dy, dz, centre, face, mover.height_m)
             nearer = hit & (lam < best)
+            x1, y1, x2, y2 = face
+            ex, ey = x2 - x1, y2 - y1
             best = np.where(nearer, lam, best)
             normal = np.array([ey, -ex]) / math.hypot(ex, ey)
             cosine = np.abs(dx * normal[0] + dy * normal[1]) / np.hypot(dx, dy)
@@ -168,14 +178,7 @@ def room_range(world: World, rays_world: np.ndarray, centre: np.ndarray,
     with np.errstate(divide="ignore", invalid="ignore"):
         best = np.where(dz < 0, -centre[2] / dz,
                         np.where(dz > 0, (wall_height_m - centre[2]) / dz, np.inf))
-    for x1, y1, x2, y2 in world.segments:
-        ex, ey = x2 - x1, y2 - y1
-        wx, wy = x1 - centre[0], y1 - centre[1]
-        denom = dx * ey - dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = (wx * ey - wy * ex) / denom
-            s = (wx * dy - wy * dx) / denom
-        z = centre[2] + lam * dz
-        hit = (lam > 0) & (s >= 0) & (s <= 1) & (z >= 0) & (z <= wall_height_m)
+    for face in world.segments:
+        lam, hit = _face_hits(dx, dy, dz, centre, face, wall_height_m)
         best = np.where(hit & (lam < best), lam, best)
     return best
