@@ -27,6 +27,17 @@ def percentile(values: list[float], p: float) -> float:
     return ordered[index]
 
 
+def call_times_ms(fn, repeat: int) -> list[float]:
+    """Wall time [ms] of each of ``repeat`` calls of ``fn()``, after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1e3)
+    return times
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process (all its threads) from /proc."""
     with open(f"/proc/{pid}/stat") as handle:

@@ -25,7 +25,7 @@ import numpy as np
 
 from acquisition import messages
 from acquisition.config import BusConfig
-from bench.common import free_port, measure_daemon, percentile, percept, stop
+from bench.common import call_times_ms, free_port, measure_daemon, percentile, percept, stop
 from bench.latency import raw_baseline, subscribe_until
 from drivers.video import convert
 from drivers.video.geometry import SquarePixelResampler
@@ -38,12 +38,7 @@ IMAGE_BYTES = 768 * 576
 
 def _time(fn, repeat: int = 300) -> tuple[float, float]:
     """(min, median) wall time of ``fn()`` [ms]."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - start) * 1e3)
+    times = call_times_ms(fn, repeat)
     return min(times), float(np.median(times))
 
 

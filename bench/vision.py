@@ -28,6 +28,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
+from bench.common import call_times_ms
 from processing.camera import undistort, undistort_maps
 from processing.intruder import IntruderDetector, regions
 from processing.landmarks import find_landmarks
@@ -43,13 +44,7 @@ W, H = 768, 576
 def _time(fn: Callable[[], object], repeat: int = 30) -> float:
     """Wall time of ``fn()`` [ms]: the lower quartile of ``repeat`` calls after a warm-up
     (robust to the other processes on a small machine, unlike a mean or a single best)."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return float(np.percentile(times, 25))
+    return float(np.percentile(call_times_ms(fn, repeat), 25))
 
 
 def _u8(image: np.ndarray) -> np.ndarray:

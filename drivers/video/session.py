@@ -43,7 +43,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 
 import cv2
@@ -165,7 +165,6 @@ class GrabberStatus:
     buffers: int = 0
     dropped: int = 0
     error_frames: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
 
 
 class FramegrabberSession:

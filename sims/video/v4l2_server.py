@@ -382,7 +382,6 @@ class GrabberServer(threading.Thread):
         self.path = path
         self.device = device
         self.stop_event = threading.Event()
-        self.delivered = threading.Condition()
         self._listener: socket.socket | None = None
         self._bind()
         self._replug_at: float | None = None
@@ -546,9 +545,6 @@ class GrabberServer(threading.Thread):
             owner.send(pack(event))
         except OSError:
             self._drop_client(owner)
-            return
-        with self.delivered:
-            self.delivered.notify_all()
 
     def _drop_client(self, sock: socket.socket) -> None:
         if sock in self._clients:
