@@ -6,7 +6,7 @@ work is done in the camera, so the twin gets its own process (started with ``spa
 fork of a process with bus threads), at a lower priority (``nice``) so the simulated
 hardware yields to the software under test when the CPU is short. The world and the
 simulation clock's epoch go to the child, which builds the same
-:class:`~sims.video.grabber_twin.GrabberTwin`; fault commands are forwarded through a queue.
+:class:`~sims.video.grabber_twin.GrabberTwin`; fault commands are forwarded through a pipe.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import contextlib
 import logging
 import multiprocessing
 import os
-import queue
 from typing import Any
 
 from sims.serial_twin import SimClock
@@ -36,10 +35,12 @@ def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: 
     twin.start()
     try:
         while os.getppid() == parent:         # the daemon was killed: do not outlive it
-            try:
-                command, args = commands.get(timeout=1.0)
-            except queue.Empty:
+            if not commands.poll(1.0):
                 continue
+            try:
+                command, args = commands.recv()
+            except EOFError:                  # the daemon's end is gone
+                break
             if command == "stop":
                 break
             try:
@@ -51,46 +52,75 @@ def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: 
 
 
 class CameraProcess:
-    """The handle the daemon keeps: start, close, and the twin's fault controls."""
+    """The handle the daemon keeps: start, close, and the twin's fault controls.
+
+    Spawning starts multiprocessing's resource tracker, a child of the daemon that would
+    outlive it by a moment; the last camera to close stops it, so the daemon leaves no
+    process behind.
+    """
+
+    _open = 0
 
     def __init__(self, name: str, path: str, spec: CameraSpec, world: World, clock: SimClock,
                  seed: int = 0, nice: int = 5) -> None:
         ctx = multiprocessing.get_context("spawn")
         self.name = name
         self.path = path
-        self._commands = ctx.Queue()
+        # a pipe, not a Queue: no semaphores for the resource tracker to hold
+        reader, self._commands = ctx.Pipe(duplex=False)
         self._process = ctx.Process(
             target=_serve, name=f"twin-{name}", daemon=True,
-            args=(name, path, spec, world, clock.start_mono_ns, seed, nice, self._commands))
+            args=(name, path, spec, world, clock.start_mono_ns, seed, nice, reader))
+        self._reader = reader
 
     def start(self) -> None:
         self._process.start()
+        self._reader.close()          # the child's end
+        CameraProcess._open += 1
 
     def close(self) -> None:
         if self._process.pid is None:       # never started
             self._commands.close()
+            self._reader.close()
             return
-        with contextlib.suppress(ValueError, OSError, queue.Full):
-            self._commands.put(("stop", ()))
+        with contextlib.suppress(ValueError, OSError):
+            self._commands.send(("stop", ()))
         self._process.join(STOP_TIMEOUT_S)
         if self._process.is_alive():
             self._process.terminate()
             self._process.join(STOP_TIMEOUT_S)
         self._commands.close()
-        self._commands.join_thread()
         self._process.close()
+        CameraProcess._open -= 1
+        if CameraProcess._open == 0:
+            _stop_resource_tracker()
+
+
+    def _send(self, message: tuple[str, tuple[Any, ...]]) -> None:
+        self._commands.send(message)
 
     # --- faults, as GrabberTwin has them ------------------------------------------------
     def silence(self, seconds: float) -> None:
-        self._commands.put(("silence", (seconds,)))
+        self._send(("silence", (seconds,)))
 
     def unplug(self, replug_after_s: float | None = None) -> None:
-        self._commands.put(("unplug", (replug_after_s,)))
+        self._send(("unplug", (replug_after_s,)))
 
     def replug(self) -> None:
-        self._commands.put(("replug", ()))
+        self._send(("replug", ()))
 
     def fault(self, name: str, request: dict[str, Any]) -> None:
         if name != "noisy":
             raise ValueError(f"unknown fault {name!r} (noisy, silence, unplug, replug)")
-        self._commands.put(("fault", (name, dict(request))))
+        self._send(("fault", (name, dict(request))))
+
+
+def _stop_resource_tracker() -> None:
+    """Stop (and reap) multiprocessing's resource tracker; the next spawn starts another."""
+    from multiprocessing import resource_tracker
+
+    stop = getattr(resource_tracker._resource_tracker, "_stop", None)
+    if stop is not None:
+        with contextlib.suppress(OSError, ChildProcessError):
+            stop()
+
