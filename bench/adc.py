@@ -7,12 +7,14 @@ converter's own rate, and daemon CPU with two pulsed PSDs at 100 Hz.
   1 MHz (its clock allows 41 667 three-byte reads a second); IIO one-shot reads of the same
   channel (the fake tree served by another process); IIO buffered capture at 860 SPS; the
   scan decoder alone.
-* Daemon CPU: two PSD heads with pulsed emitters at 100 Hz on one MCP3008, read through the
-  kernel's IIO interface (`percept sim` serves the tree: the twin runs in another process,
-  and every read waits for its hand-off through a FIFO), pulsed and continuous; the same
-  against a tree of plain files that answers at once (the daemon's own cost, as with polled
-  SPI); baseline: the same daemon with no devices, and the CPU one timer wake-up costs on
-  this machine (the floor under every paced read).
+* Daemon CPU: two PSD heads with pulsed emitters at 100 Hz on one ADS7950 captured through
+  the kernel's IIO triggered buffer (`percept sim` serves the tree and writes the scans: the
+  twin runs in another process; the daemon switches emitters and sorts stamped scans, three
+  wake-ups a cycle). Then the one-shot path: the same heads on one MCP3008 read through IIO
+  sysfs, where every read waits for the twin's hand-off through a FIFO, pulsed and
+  continuous; and against a tree of plain files that answers at once (the daemon's own
+  cost, as with polled SPI). Baseline: the same daemon with no devices, and the CPU one
+  timer wake-up costs on this machine (the floor under every paced read).
 """
 
 from __future__ import annotations
@@ -165,12 +167,23 @@ def _emitter(root: str, gpio: int) -> str:
     return f'emitter_gpio = "{root}/sys/class/gpio/gpio{gpio}/value"\n'
 
 
-def _daemon_config(path: str, root: str | None, pulsed: bool = True) -> None:
+BUFFERED = ('iio_device = "ads7950"\nbuffered = true\niio_trigger = "percept-1khz"\n'
+            'emitters_together = true\n'
+            'scan_rate_sps = 1000.0\n')
+
+
+def _buffered(text: str) -> str:
+    return text.replace('iio_device = "mcp3008"\n', BUFFERED)
+
+
+def _daemon_config(path: str, root: str | None, pulsed: bool = True,
+                   buffered: bool = False) -> None:
     lines = [f'[bus]\nprefix = "adcbench"\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n']
     if root is not None:
         where = f'iio_root = "{root}/sys/bus/iio/devices"\niio_dev_dir = "{root}/dev"\n'
-        lines.append(PSD_A + where + (_emitter(root, 17) if pulsed else ""))
-        lines.append(PSD_B + where + (_emitter(root, 18) if pulsed else ""))
+        a, b = (_buffered(PSD_A), _buffered(PSD_B)) if buffered else (PSD_A, PSD_B)
+        lines.append(a + where + (_emitter(root, 17) if pulsed else ""))
+        lines.append(b + where + (_emitter(root, 18) if pulsed else ""))
     with open(path, "w") as f:
         f.write("".join(lines))
 
@@ -192,22 +205,36 @@ def _static_tree(root: str) -> None:
             f.write("0\n")
 
 
-def daemon_cpu(tmp: str) -> dict:
-    """`percept sim` serves the converter (files, FIFOs: another process); `percept run`
-    reads it as /sys, pulsed and continuous, against the same daemon with no devices."""
-    path = f"{tmp}/sim.toml"
+def _start_sim(tmp: str, name: str, buffered: bool) -> tuple[subprocess.Popen, str]:
+    """`percept sim` serving the two heads' converter; (process, the twin's sysroot)."""
+    a, b = (_buffered(PSD_A), _buffered(PSD_B)) if buffered else (PSD_A, PSD_B)
+    path = f"{tmp}/{name}.toml"
     with open(path, "w") as f:
-        f.write(f'[sim]\nlink_dir = "{tmp}/links"\n'
-                + PSD_A + 'emitter_gpio = "/sys/class/gpio/gpio17/value"\ntwin = true\n'
+        f.write(f'[sim]\nlink_dir = "{tmp}/{name}-links"\n'
+                + a + 'emitter_gpio = "/sys/class/gpio/gpio17/value"\ntwin = true\n'
                 'mount = [0.05, -0.12, -90.0]\n'
-                + PSD_B + 'emitter_gpio = "/sys/class/gpio/gpio18/value"\ntwin = true\n'
+                + b + 'emitter_gpio = "/sys/class/gpio/gpio18/value"\ntwin = true\n'
                 'mount = [0.05, 0.12, 90.0]\n')
     sim = percept("sim", "--config", path, stdout=subprocess.PIPE, stdin=subprocess.PIPE,
                   text=True)
+    assert sim.stdout is not None
+    root = json.loads(sim.stdout.readline())["port"]
+    json.loads(sim.stdout.readline())
+    return sim, root
+
+
+def daemon_cpu(tmp: str) -> dict:
+    """`percept sim` serves the converter (files, FIFOs: another process); `percept run`
+    reads it as /sys: buffered; one-shot pulsed and continuous; against the same daemon with
+    no devices."""
+    sim, root = _start_sim(tmp, "buffered", buffered=True)
     try:
-        assert sim.stdout is not None
-        root = json.loads(sim.stdout.readline())["port"]
-        json.loads(sim.stdout.readline())
+        _daemon_config(f"{tmp}/buffered.toml", root, buffered=True)
+        buffered_cpu, buffered_snapshot = measure_daemon(f"{tmp}/buffered.toml")
+    finally:
+        stop(sim)
+    sim, root = _start_sim(tmp, "sim", buffered=False)
+    try:
         busy, steady, idle = f"{tmp}/busy.toml", f"{tmp}/steady.toml", f"{tmp}/idle.toml"
         _daemon_config(busy, root)
         _daemon_config(steady, root, pulsed=False)
@@ -221,6 +248,7 @@ def daemon_cpu(tmp: str) -> dict:
     _daemon_config(f"{tmp}/static.toml", f"{tmp}/static")
     static_cpu, static_snapshot = measure_daemon(f"{tmp}/static.toml")
     return {"idle": idle_cpu, "busy": busy_cpu, "steady": steady_cpu, "static": static_cpu,
+            "buffered": buffered_cpu, "buffered_devices": buffered_snapshot["devices"],
             "devices": snapshot["devices"], "static_devices": static_snapshot["devices"]}
 
 
@@ -248,20 +276,24 @@ def main() -> None:
     r = daemon_cpu(tmp)
     devices = r["devices"]
     rate = sum(d["rate_hz"] for d in devices)
+    buffered_rate = sum(d["rate_hz"] for d in r["buffered_devices"])
     print("\ndaemon CPU, % of one core (the converter twin in another process)")
     print(f"{'daemon with no devices (baseline)':<48} {100 * r['idle']:>6.2f} %")
-    print(f"{f'two pulsed PSDs on one MCP3008 via IIO ({rate:.0f}/s)':<48} "
-          f"{100 * r['busy']:>6.2f} %   (target < 3 %)")
+    print(f"{f'two pulsed PSDs, ADS7950 IIO buffer ({buffered_rate:.0f}/s)':<48} "
+          f"{100 * r['buffered']:>6.2f} %   (target < 3 %)")
+    print(f"{f'the same one-shot, MCP3008 via IIO sysfs ({rate:.0f}/s)':<48} "
+          f"{100 * r['busy']:>6.2f} %   (each read a twin hand-off)")
     print(f"{'the same, emitters always on (continuous)':<48} {100 * r['steady']:>6.2f} %")
     static_rate = sum(d["rate_hz"] for d in r["static_devices"])
     print(f"{f'pulsed, a tree that answers at once ({static_rate:.0f}/s)':<48} "
           f"{100 * r['static']:>6.2f} %   (no twin hand-off per read)")
     print(f"{'one timer wake-up on this machine':<48} {wakeup_cost_us():>6.1f} us CPU "
           "(two heads: pulsed 1.5 a measurement, continuous 0.5)")
-    bad = [d["name"] for d in devices if d["state"] != "STREAMING"]
-    if bad or not devices:
+    every = [*r["buffered_devices"], *devices]
+    bad = [d["name"] for d in every if d["state"] != "STREAMING"]
+    if bad or not devices or not r["buffered_devices"]:
         print(f"WARNING: not streaming: {bad or 'no devices'}")
-    for d in devices:
+    for d in every:
         print(f"  {d['name']}: {d['rate_hz']} Hz, frames good {d['frames_good']}, "
               f"bad {d['frames_bad']}, overruns {d.get('overruns')}")
 

@@ -4,7 +4,8 @@ The twin owns a directory laid out like the robot's root file system, so the dri
 same paths it opens on hardware, below that root:
 
 * ``sys/bus/iio/devices/iio:deviceN`` and ``dev/iio:deviceN``: a fake IIO device in the
-  kernel driver's layout (:mod:`sims.iio_tree`) for ``adc = "iio"``;
+  kernel driver's layout (:mod:`sims.iio_tree`: ads1015, mcp3008, or the ti-ads7950 family's
+  4-channel parts) for ``adc = "iio"``, with ``triggerN`` when ``iio_trigger`` names one;
 * ``sim-i2c://<root>/dev/i2c-N``: a fake I2C bus with an emulated ADS1115 at its address
   (:mod:`sims.ads1115_twin`) for ``adc = "ads1115"``;
 * ``sim-spi://<root>/dev/spidevB.C``: a fake spidev with an emulated MCP3008
@@ -51,7 +52,7 @@ class AdcTwin:
     def __init__(self, backend: str, sysroot: str, *, seed: int = 0, iio_device: str = "ads1015",
                  sampling_frequency: float = 128.0, i2c_bus: str = "1", i2c_address: int = 0x48,
                  i2c_clock_hz: int = 400_000, spi_device: str = "0.0", vref_v: float = 3.3,
-                 vdd_v: float = 0.0, clock_error: float = 0.0) -> None:
+                 vdd_v: float = 0.0, clock_error: float = 0.0, iio_trigger: str = "") -> None:
         self.backend = backend
         self.sysroot = sysroot
         self.pins = AnalogInputs(seed)
@@ -65,25 +66,27 @@ class AdcTwin:
         _claim(sysroot)
         try:
             self._build(backend, sysroot, seed, iio_device, sampling_frequency, i2c_bus,
-                        i2c_address, i2c_clock_hz, spi_device, vref_v, vdd_v, clock_error)
+                        i2c_address, i2c_clock_hz, spi_device, vref_v, vdd_v, clock_error,
+                        iio_trigger)
         except Exception:
             self.close()
             raise
 
     def _build(self, backend: str, sysroot: str, seed: int, iio_device: str,
                sampling_frequency: float, i2c_bus: str, i2c_address: int, i2c_clock_hz: int,
-               spi_device: str, vref_v: float, vdd_v: float, clock_error: float) -> None:
+               spi_device: str, vref_v: float, vdd_v: float, clock_error: float,
+               iio_trigger: str) -> None:
         if backend == "iio":
-            from sims.iio_tree import FakeIioDevice
+            from sims.iio_tree import TEMPLATES, FakeIioDevice
 
             # named by driver (its template), or iio:deviceN (an ADS1115 numbered N)
-            template = iio_device if iio_device in ("ads1015", "mcp3008") else "ads1015"
+            template = iio_device if iio_device in TEMPLATES else "ads1015"
             number = iio_device.removeprefix("iio:device")
             self._iio = FakeIioDevice(
                 os.path.join(sysroot, IIO_DIR), os.path.join(sysroot, "dev"), self.pins,
                 template=template, sampling_frequency=sampling_frequency or 128.0, seed=seed,
                 device_number=int(number) if number.isdigit() else 0,
-                file_rate_hz=max(sampling_frequency, 100.0))
+                file_rate_hz=max(sampling_frequency, 100.0), trigger=iio_trigger)
         elif backend == "ads1115":
             from sims.ads1115_twin import EmulatedAds1115, FakeSMBus
 
@@ -111,7 +114,7 @@ class AdcTwin:
                    i2c_bus=params["i2c_bus"], i2c_address=params["i2c_address"],
                    i2c_clock_hz=params.get("i2c_clock_hz", 400_000),
                    spi_device=params["spi_device"], vref_v=params["vref_v"],
-                   vdd_v=params.get("vdd_v", 0.0))
+                   vdd_v=params.get("vdd_v", 0.0), iio_trigger=params.get("iio_trigger", ""))
 
     # --- wiring ---------------------------------------------------------------------------
     def connect(self, channel: str, source: VoltageSource) -> None:

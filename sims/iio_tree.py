@@ -177,7 +177,14 @@ MCP3008_CHANNELS = (
     *(_Channel(f"voltage{a}-voltage{b}", a, b, None)
       for a, b in ((0, 1), (1, 0), (2, 3), (3, 2), (4, 5), (5, 4), (6, 7), (7, 6))),
 )
-TEMPLATES = ("ads1015", "mcp3008")
+# ti-ads7950.c: the 4-channel parts and their code widths (the 8-, 12- and 16-channel parts
+# differ only in the channel count)
+ADS7950_BITS = {"ads7950": 12, "ads7954": 10, "ads7958": 8}
+ADS7950_CHANNELS = tuple(_Channel(f"voltage{pin}", pin, None, pin) for pin in range(4))
+ADS7950_TIMESTAMP_INDEX = 4             # IIO_CHAN_SOFT_TIMESTAMP(4)
+ADS7950_VREF_MV = 2500                  # REFP of the board; the driver's range 2: 2 x VREF
+HRTIMER_DEFAULT_HZ = 100                # iio-trig-hrtimer's sampling_frequency at creation
+TEMPLATES = ("ads1015", "mcp3008", *ADS7950_BITS)
 
 
 def format_fractional_log2(value: int, shift: int) -> str:
@@ -209,10 +216,11 @@ def kstrtobool(text: str) -> bool | None:
 
 @dataclass
 class _Capture:
-    """A running buffer: which channel, the scan format, the schedule, the kfifo size."""
+    """A running buffer: which channels, the scan format, the schedule, the kfifo size."""
 
-    channel: _Channel
-    packer: struct.Struct       # "=h" or "=h6xq": s16 [+ 6 pad + s64 stamp], CPU order
+    channel: _Channel           # the first (ads1015: the only) enabled channel
+    packer: struct.Struct       # ads1015 "=h" or "=h6xq": s16 [+ 6 pad + s64 stamp], CPU
+                                # order; ads7950 "=4H" [+ "q"]: a u16 per enabled channel
     timestamp: bool
     clock_id: int
     rate_sps: float
@@ -220,6 +228,7 @@ class _Capture:
     capacity_scans: int
     k: int = 1
     next_ns: int = 0
+    channels: tuple[_Channel, ...] = ()     # every enabled channel, in scan order (ads7950)
 
 
 class FakeIioDevice:
@@ -227,7 +236,10 @@ class FakeIioDevice:
     ``dev_dir``, served by a daemon thread between :meth:`start` and :meth:`close`.
 
     ``sampling_frequency`` [SPS] and ``gain_index`` (0..7, +-6.144 .. +-0.256 V) are the
-    ads1015 power-on settings of every channel; ``vref_mv`` is the mcp3008's reference;
+    ads1015 power-on settings of every channel; ``vref_mv`` is the mcp3008's reference (the
+    ads7950 family's is ``ADS7950_VREF_MV``, range 2: 0 .. 2 x VREF); ``trigger`` names an
+    hrtimer trigger to provide as ``<root>/trigger<device_number>`` (the one configfs makes
+    for a triggered-buffer driver);
     ``noise_lsb`` adds Gaussian conversion noise (RMS, in codes; ``seed`` seeds it).
     ``file_rate_hz`` is ignored (``_raw`` is converted when read); kept for compatibility.
 
@@ -238,7 +250,7 @@ class FakeIioDevice:
     def __init__(self, root: str, dev_dir: str, pins: AnalogInputs, template: str = "ads1015",
                  device_number: int = 0, sampling_frequency: float = 128.0, seed: int = 0,
                  gain_index: int = 2, vref_mv: int = 3300, file_rate_hz: float = 100.0,
-                 noise_lsb: float = 0.0) -> None:
+                 noise_lsb: float = 0.0, trigger: str = "") -> None:
         if template not in TEMPLATES:
             raise ValueError(f"unknown IIO template {template!r}; known: {', '.join(TEMPLATES)}")
         if template == "ads1015" and sampling_frequency not in ADS1115_RATES:
@@ -256,13 +268,16 @@ class FakeIioDevice:
         self.vref_mv = int(vref_mv)
         self.file_rate_hz = file_rate_hz
         self.noise_lsb = noise_lsb
+        self.trigger = trigger
+        self._trigger_path = ""
         self.errors: list[str] = []       # what the kernel would have refused, and why
         self.pushed_scans = 0
         self.dropped_scans = 0
         self.conversions = 0              # _raw reads answered with a code
         self.busy_reads = 0               # _raw reads during a capture (EBUSY on a kernel)
         self._rng = random.Random(seed)
-        self._channels = ADS1015_CHANNELS if template == "ads1015" else MCP3008_CHANNELS
+        self._channels = {"ads1015": ADS1015_CHANNELS, "mcp3008": MCP3008_CHANNELS}.get(
+            template, ADS7950_CHANNELS)
         self._lock = threading.Lock()           # the twin's state
         self._chip = threading.Lock()           # ads1015_data.lock: one MUX for all channels
         self._life = threading.Lock()           # start / remove / restore / close, one at a time
@@ -288,7 +303,13 @@ class FakeIioDevice:
 
     @property
     def buffered(self) -> bool:
-        return self.template == "ads1015"
+        return self.template != "mcp3008"
+
+    @property
+    def trigger_path(self) -> str:
+        """The hrtimer trigger's directory, ``<root>/trigger<N>`` with N the device number at
+        :meth:`start` (a trigger keeps its number when the device is re-enumerated)."""
+        return self._trigger_path or os.path.join(self.root, f"trigger{self.device_number}")
 
     @property
     def capturing(self) -> bool:
@@ -307,6 +328,14 @@ class FakeIioDevice:
         with self._life:
             with self._lock:
                 self._build()
+                if self.trigger:
+                    # not part of the device: configfs made it, and it outlives a removal
+                    self._trigger_path = os.path.join(self.root, f"trigger{self.device_number}")
+                    os.makedirs(self.trigger_path, exist_ok=True)
+                    for name, text in (("name", self.trigger),
+                                       ("sampling_frequency", f"{HRTIMER_DEFAULT_HZ}")):
+                        with open(os.path.join(self.trigger_path, name), "w") as f:
+                            f.write(text + "\n")
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name=f"iio-{self.template}",
                                             daemon=True)
@@ -319,6 +348,8 @@ class FakeIioDevice:
             self._thread = None
         with self._life:
             self._teardown()
+            if self.trigger:
+                shutil.rmtree(self.trigger_path, ignore_errors=True)
 
     def __enter__(self) -> FakeIioDevice:
         self.start()
@@ -368,11 +399,25 @@ class FakeIioDevice:
             scale = format_fractional_log2(self.vref_mv, MCP3008_BITS)
             files["in_voltage_scale"] = files["in_voltage-voltage_scale"] = f"{scale}\n"
             return files
-        files["scale_available"] = f"{ADS1115_SCALE_AVAILABLE}\n"
-        files["sampling_frequency_available"] = f"{' '.join(map(str, ADS1115_RATES))}\n"
         files["trigger/current_trigger"] = "\n"
         files.update({"buffer0/length": f"{KFIFO_DEFAULT_LENGTH}\n", "buffer0/enable": "0\n",
                       "buffer0/watermark": "1\n", "buffer0/data_available": "0\n"})
+        if self.template in ADS7950_BITS:
+            bits = ADS7950_BITS[self.template]
+            # IIO_VAL_FRACTIONAL: range mV / (2**bits - 1), "%d.%09u" truncated
+            nano = 2 * ADS7950_VREF_MV * 1_000_000_000 // (2**bits - 1)
+            files["in_voltage_scale"] = f"{nano // 1_000_000_000}.{nano % 1_000_000_000:09d}\n"
+            scan_type = f"{_CPU_ENDIAN}:u{bits}/16>>{12 - bits}\n"   # IIO_CPU: host order
+            for ch in self._channels:
+                files[f"buffer0/in_{ch.name}_en"] = "0\n"
+                files[f"buffer0/in_{ch.name}_index"] = f"{ch.scan_index}\n"
+                files[f"buffer0/in_{ch.name}_type"] = scan_type
+            files["buffer0/in_timestamp_en"] = "0\n"
+            files["buffer0/in_timestamp_index"] = f"{ADS7950_TIMESTAMP_INDEX}\n"
+            files["buffer0/in_timestamp_type"] = f"{_CPU_ENDIAN}:s64/64>>0\n"
+            return files
+        files["scale_available"] = f"{ADS1115_SCALE_AVAILABLE}\n"
+        files["sampling_frequency_available"] = f"{' '.join(map(str, ADS1115_RATES))}\n"
         scan_type = f"{_CPU_ENDIAN}:s{ADS1115_BITS}/16>>0\n"
         for ch in self._channels:
             files[f"in_{ch.name}_scale"] = self._scale_text(ch.name)
@@ -505,6 +550,12 @@ class FakeIioDevice:
         if self.template == "ads1015":
             lsb_v = ADS1115_FULL_SCALE_MV[self._pga[channel.name]] / 1000 / 2 ** (ADS1115_BITS - 1)
             low, high = -0x8000, 0x7FFF
+        elif self.template in ADS7950_BITS:
+            # the chip's transfer: 1 LSB = 2 VREF / 2**bits (the driver's scale divides by
+            # 2**bits - 1: a gain error of 1 LSB over the range, the kernel's, kept)
+            bits = ADS7950_BITS[self.template]
+            lsb_v = 2 * ADS7950_VREF_MV / 1000 / 2**bits
+            low, high = 0, 2**bits - 1
         else:
             lsb_v = self.vref_mv / 1000 / 2**MCP3008_BITS
             low, high = 0, 2**MCP3008_BITS - 1
@@ -564,7 +615,9 @@ class FakeIioDevice:
     def _answer(self, channel: _Channel, stop: threading.Event) -> bytes | None:
         """What a read of ``in_<channel>_raw`` returns now: the code and a newline; b"" for
         a read the kernel fails (EBUSY: a capture runs); None when stopped meanwhile."""
-        if self.template == "mcp3008":
+        if self.template != "ads1015":
+            # mcp320x: one SPI transfer; ti-ads7950 (scan_direct, under its mutex and not
+            # claiming direct mode: a read during a capture works): three 16-bit transfers
             with self._lock:
                 if stop.is_set():
                     return None
@@ -732,10 +785,22 @@ class FakeIioDevice:
         trigger = self._settled("trigger/current_trigger").strip()
         length_text = self._settled("buffer0/length")
         reason = None
+        ads7950 = self.template in ADS7950_BITS
+        rate = 0.0
+        if ads7950 and trigger and trigger == self.trigger:
+            try:
+                rate = float(self._read_trigger("sampling_frequency"))
+            except (OSError, ValueError):
+                rate = 0.0
         if not enabled:
             reason = ("no voltage scan element enabled (kernel: 'At least one scan element "
                       "must be enabled first')")
-        elif len(enabled) > 1:
+        elif ads7950 and trigger and trigger != self.trigger:
+            reason = (f"no trigger named {trigger!r} (kernel: EINVAL on the current_trigger "
+                      f"write; the trigger here is {self.trigger!r})")
+        elif ads7950 and trigger and not rate > 0:
+            reason = "the trigger's sampling_frequency is not a positive number"
+        elif len(enabled) > 1 and not ads7950:
             reason = (f"{' and '.join(ch.name for ch in enabled)} enabled: ti-ads1015 buffers "
                       "one channel at a time (iio_validate_scan_mask_onehot: the kernel "
                       "refuses the second _en write)")
@@ -751,8 +816,20 @@ class FakeIioDevice:
             length = max(1, int(length_text.strip()))
         except ValueError:
             length = KFIFO_DEFAULT_LENGTH
-        packer = struct.Struct("=h6xq" if timestamp else "=h")
         capacity = 1 << (length - 1).bit_length()            # kfifo: roundup_pow_of_two
+        if ads7950:
+            # u16 words of the enabled channels in index order, the s64 stamp 8-aligned
+            words = len(enabled)
+            pad = (-2 * words) % 8 if timestamp else 0
+            packer = struct.Struct(f"={words}H{pad}xq" if timestamp else f"={words}H")
+            self._size_pipe(capacity * packer.size)
+            self._drain()
+            self._suspend_ns = None
+            self._capture = _Capture(enabled[0], packer, timestamp, CLOCKS[self._clock], rate,
+                                     now, capacity, next_ns=now + round(1e9 / rate),
+                                     channels=tuple(enabled))
+            return
+        packer = struct.Struct("=h6xq" if timestamp else "=h")
         self._size_pipe(capacity * packer.size)
         self._drain()
         channel = enabled[0]
@@ -764,6 +841,33 @@ class FakeIioDevice:
         self._capture = _Capture(channel, packer, timestamp, CLOCKS[self._clock], rate, now,
                                  capacity, next_ns=now + round(1e9 / rate))
 
+    def _read_trigger(self, name: str) -> str:
+        with open(os.path.join(self.trigger_path, name), encoding="ascii") as f:
+            return f.read()
+
+    def _emit_ads7950(self, capture: _Capture, now: int, offset: int, limit: int) -> None:
+        """The hrtimer fired (at ``now``, however late): one scan, converted now, stamped
+        after the conversion as ti_ads7950_trigger_handler does (iio_get_time_ns), each word
+        the chip's: channel address in bits 15-12, the code left-justified in bits 11-0. A
+        late timer does not catch up: hrtimer_forward_now skips the missed periods."""
+        if capture.next_ns > now:
+            return
+        bits = ADS7950_BITS[self.template]
+        words = [(ch.scan_index << 12) | (self._convert(ch, now) << (12 - bits))
+                 for ch in capture.channels]
+        stamp = time.monotonic_ns()
+        scan = (capture.packer.pack(*words, stamp + offset) if capture.timestamp
+                else capture.packer.pack(*words))
+        capture.next_ns = _advance(capture.next_ns, round(1e9 / capture.rate_sps), now)
+        if self._queued_bytes() + len(scan) > limit:
+            self.dropped_scans += 1
+            return
+        try:
+            os.write(self._fifo_fd, scan)
+            self.pushed_scans += 1
+        except BlockingIOError:
+            self.dropped_scans += 1
+
     def _emit_due(self, now: int) -> None:
         """Write every scan due by ``now``, each converted and stamped at its own instant."""
         capture = self._capture
@@ -772,6 +876,9 @@ class FakeIioDevice:
         if capture.clock_id != time.CLOCK_MONOTONIC:
             offset = time.clock_gettime_ns(capture.clock_id) - time.monotonic_ns()
         limit = capture.capacity_scans * capture.packer.size
+        if capture.channels:
+            self._emit_ads7950(capture, now, offset, limit)
+            return
         while capture.next_ns <= now:
             due = capture.next_ns
             code = self._convert(capture.channel, due)

@@ -80,6 +80,10 @@ ADC_KEYS = (
 
 # Code widths of IIO drivers without scan elements, so saturation can be seen.
 IIO_BITS = {"mcp3008": 10, "mcp3004": 10, "mcp3208": 12, "mcp3204": 12}
+# IIO drivers with no sampling frequency of their own: a trigger paces their buffer
+# (ti-ads7950 and its family), a read converts
+IIO_TRIGGER_PACED = ("ads7950", "ads7951", "ads7952", "ads7953", "ads7954", "ads7955",
+                     "ads7956", "ads7957", "ads7958", "ads7959", "ads7960", "ads7961")
 
 # keys that must agree between devices sharing one converter
 _SHARED = {"iio": ("iio_root", "iio_dev_dir", "data_rate_sps", "iio_trigger"),
@@ -149,7 +153,8 @@ def validate_adc(config: Config, devices: Sequence[DeviceConfig],
             problem = backend_channel_problem(q, channel)
             if problem:
                 refuse(key, problem)
-        if q["adc"] == "iio" and q["iio_device"] in IIO_BITS and q["data_rate_sps"]:
+        if q["adc"] == "iio" and q["data_rate_sps"] and (q["iio_device"] in IIO_BITS or
+                                                          q["iio_device"] in IIO_TRIGGER_PACED):
             refuse("data_rate_sps", f"the {q['iio_device']} driver converts on each read and "
                    "has no sampling frequency: leave data_rate_sps at 0")
         if q["adc"] == "mcp3008":

@@ -28,6 +28,7 @@ from acquisition.errors import ConfigError
 from acquisition.kinds.adc import (
     ADC_KEYS,
     ADS1115_RATES,
+    IIO_BITS,
     adc_link,
     build_adc,
     in_sysroot,
@@ -41,6 +42,7 @@ from drivers.gpio import GpioLine
 from drivers.psd.ir_session import IrRangerSession, IrSensor
 from drivers.psd.position import DarkCurrent, Triangulation
 from drivers.psd.psd_session import PsdReading, PsdSensor, PsdSession
+from drivers.psd.psd_stream import PsdStreamSession
 from drivers.psd.sharp import MODELS, SharpCurve
 from sims.world import Pose2D
 
@@ -87,6 +89,16 @@ PSD_KEYS = (
         "wait after switching the emitter [s] (iio adds one conversion period)",
         schema.in_range(0.0, 0.1)),
     Key("rate_hz", (float,), 100.0, "measurements per second", schema.in_range(0.1, 1000.0)),
+    Key("buffered", (bool,), False,
+        "iio: every PSD on the converter from one triggered-buffer capture (kernel-stamped "
+        "scans sorted into emitter-off and emitter-on windows; needs iio_trigger and a "
+        "driver that buffers several channels, e.g. ads7950), else one-shot reads"),
+    Key("emitters_together", (bool,), False,
+        "buffered: pulse every emitter on the converter at once (heads that cannot see each "
+        "other's spots): two slots a cycle instead of one per head plus one"),
+    Key("scan_rate_sps", (float,), 1000.0,
+        "buffered: scans per second, written to the trigger's sampling_frequency",
+        schema.in_range(10.0, 100_000.0)),
     Key("baseline_m", (float,), 0.0,
         "triangulation: emitter-to-lens baseline [m] (0: no ranging)", schema.in_range(0.0, 1.0)),
     Key("focal_length_m", (float,), 0.025, "triangulation: lens focal length [m]",
@@ -184,7 +196,9 @@ class PsdKind(_AdcKind):
         def channels(device: DeviceConfig) -> list[tuple[str, str]]:
             return [("channels", c) for c in device.params["channels"]]
 
-        validate_adc(config, devices, channels, shared_keys=("rate_hz", "settle_s"))
+        validate_adc(config, devices, channels,
+                     shared_keys=("rate_hz", "settle_s", "buffered", "scan_rate_sps",
+                                  "emitters_together"))
         by_link: dict[str, list[DeviceConfig]] = {}
         for device in devices:
             by_link.setdefault(adc_link(device), []).append(device)
@@ -202,8 +216,15 @@ class PsdKind(_AdcKind):
             self._check_budget(config, group)
 
     def _check_budget(self, config: Config, group: Sequence[DeviceConfig]) -> None:
-        """Refuse a rate the converter cannot keep: every PSD on it, every read, each wait."""
+        """Refuse a rate the converter cannot keep: every PSD on it, every read, each wait;
+        buffered, a capture the driver cannot make or windows too short for two scans."""
         first = group[0].params
+        if first["buffered"]:
+            self._check_buffered(config, group)
+            return
+        if first["emitters_together"]:
+            raise ConfigError(config.path, "emitters_together is for buffered capture",
+                              device=group[-1].name, key="emitters_together")
         conversion_s = read_s(first, alternating=True)   # a PSD reads its two channels in turn
         per_cycle = sum((4 if d.params["emitter_gpio"] else 2) * conversion_s
                         + (d.params["settle_s"] if d.params["emitter_gpio"] else 0)
@@ -215,6 +236,34 @@ class PsdKind(_AdcKind):
                 f"{per_cycle * 1e3:.1f} ms a cycle: at most {0.95 / per_cycle:.0f} Hz",
                 device=device.name, key="rate_hz")
 
+    def _check_buffered(self, config: Config, group: Sequence[DeviceConfig]) -> None:
+        device = group[-1]
+        q = device.params
+
+        def refuse(key: str, message: str) -> None:
+            raise ConfigError(config.path, message, device=device.name, key=key)
+
+        if q["adc"] != "iio":
+            refuse("buffered", "buffered capture is for adc = \"iio\" (a kernel driver's "
+                   "triggered buffer)")
+        if q["iio_device"] == "ads1015":
+            refuse("buffered", "the ads1015 driver buffers one channel at a time: a PSD "
+                   "needs two in one scan (use one-shot reads, or a converter such as the "
+                   "ADS7950 whose driver scans several)")
+        if q["iio_device"] in IIO_BITS:
+            refuse("buffered", f"the {q['iio_device']} driver has no buffered capture")
+        if not q["iio_trigger"]:
+            refuse("iio_trigger", "buffered capture needs iio_trigger (a triggered buffer "
+                   "runs only with a trigger, e.g. an hrtimer trigger made in configfs)")
+        pulsed = sum(1 for d in group if d.params["emitter_gpio"])
+        slots = (2 if q["emitters_together"] else pulsed + 1) if pulsed else 1
+        slot_s = 1.0 / q["rate_hz"] / slots
+        scans = (slot_s - q["settle_s"]) * q["scan_rate_sps"]
+        if scans < 2:
+            refuse("scan_rate_sps", f"a window of {1e3 * (slot_s - q['settle_s']):.2f} ms "
+                   f"({slots} slots a cycle at {q['rate_hz']:g} Hz, less settle_s) holds "
+                   f"{scans:.1f} scans at {q['scan_rate_sps']:g} scans/s: at least 2 needed")
+
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return 1.0 / device.params["rate_hz"]
 
@@ -225,7 +274,7 @@ class PsdKind(_AdcKind):
         return out
 
     def build_session(self, devices: Sequence[DeviceConfig], port: str,
-                      ctx: SessionContext) -> PsdSession:
+                      ctx: SessionContext) -> PsdSession | PsdStreamSession:
         adc = build_adc(devices[0], port)
         sensors = []
         for device in devices:
@@ -239,6 +288,11 @@ class PsdKind(_AdcKind):
                 DarkCurrent(*q["dark_current_a"], q["dark_reference_c"], q["dark_doubling_c"]),
                 q["min_signal_a"], q["good_signal_a"], self.geometry(device), emitter,
                 ctx.temperature_c(device.name)))
+        q = devices[0].params
+        if q["buffered"]:
+            return PsdStreamSession(adc, sensors, q["rate_hz"], q["settle_s"],
+                                    q["scan_rate_sps"], together=q["emitters_together"],
+                                    stop=ctx.stop)
         # No extra wait for the kernel's ads1015 driver: a PSD reads its two channels in turn,
         # and a read of another channel than the last waits for a fresh conversion.
         return PsdSession(adc, sensors, devices[0].params["rate_hz"],

@@ -48,8 +48,9 @@ import os
 import re
 import select
 import stat
+import struct
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -187,6 +188,70 @@ class ScanLayout:
         n = len(buffer) // self.scan_bytes
         return ({e.name: _decode_element(buffer, n, self.scan_bytes, e) for e in self.elements},
                 n * self.scan_bytes)
+
+
+    def column_decoder(self) -> ColumnDecoder | None:
+        """A decoder of scans into one Python sequence per element (for the few scans of a
+        short read, where numpy's per-call cost outweighs its per-value speed); None when an
+        element repeats."""
+        if any(e.type.repeat != 1 for e in self.elements):
+            return None
+        return ColumnDecoder(self)
+
+
+_STRUCT_CODES = {8: "B", 16: "H", 32: "I", 64: "Q"}
+
+
+class ColumnDecoder:
+    """Scans -> one sequence of ints per element (element order as in the layout), with
+    :func:`struct.Struct.iter_unpack` and a transpose; byte swap (a ``be`` element: the
+    struct reads little-endian), shift, mask and sign applied per value only where the type
+    needs them. Same values as :meth:`ScanLayout.decode`."""
+
+    def __init__(self, layout: ScanLayout) -> None:
+        self.names = tuple(e.name for e in layout.elements)
+        self.scan_bytes = layout.scan_bytes
+        codes = []
+        offset = 0
+        fixups = []
+        for i, element in enumerate(layout.elements):
+            scan_type = element.type
+            if element.offset > offset:
+                codes.append(f"{element.offset - offset}x")
+            code = _STRUCT_CODES[scan_type.storagebits]
+            offset = element.offset + scan_type.size
+            full = scan_type.shift == 0 and scan_type.realbits == scan_type.storagebits
+            swap = scan_type.storagebits // 8 if scan_type.big_endian and code != "B" else 0
+            if full and scan_type.signed and not swap:
+                code = code.lower()                     # struct signs it
+            elif swap or not full or scan_type.signed:
+                mask = (1 << scan_type.realbits) - 1
+                sign = 1 << (scan_type.realbits - 1) if scan_type.signed else 0
+                fixups.append((i, swap, scan_type.shift, mask, sign))
+            codes.append(code)
+        if self.scan_bytes > offset:
+            codes.append(f"{self.scan_bytes - offset}x")
+        self._struct = struct.Struct("<" + "".join(codes))
+        self._fixups = tuple(fixups)
+
+    def decode(self, buffer: bytes | bytearray | memoryview
+               ) -> tuple[list[Sequence[int]], int]:
+        """Every whole scan in ``buffer``: ``(columns, bytes consumed)``."""
+        n = len(buffer) // self.scan_bytes
+        used = n * self.scan_bytes
+        if n == 0:
+            return [() for _ in self.names], 0
+        columns: list[Sequence[int]] = list(
+            zip(*self._struct.iter_unpack(memoryview(buffer)[:used]), strict=True))
+        for i, swap, shift, mask, sign in self._fixups:
+            column = columns[i]
+            if swap:
+                column = [int.from_bytes(v.to_bytes(swap, "little"), "big") for v in column]
+            column = [(v >> shift) & mask for v in column]
+            if sign:
+                column = [(v ^ sign) - sign for v in column]
+            columns[i] = column
+        return columns, used
 
 
 def _decode_element(buffer: bytes | bytearray | memoryview, n: int, stride: int,
@@ -371,6 +436,9 @@ class _Stream:
     channels: tuple[str, ...]
     rate_sps: float
     clock: str | None            # current_timestamp_clock, None without a timestamp element
+    columns: ColumnDecoder | None   # the layout's decoder for read_scans; None: a repeat
+    channel_columns: tuple[int, ...]    # where each stream channel sits in the decoded
+    stamp_column: int | None     # where the timestamp sits; None: no timestamp element
     pending: bytes = field(default=b"")
 
 
@@ -547,24 +615,75 @@ class IioAdc:
             with contextlib.suppress(DriverError, ValueError):
                 _write_attr(enable, "0")
             raise
-        self._stream = _Stream(fd, char_device, enable, layout, channels, float(rate_sps), clock)
+        names = [e.name for e in layout.elements]
+        self._stream = _Stream(fd, char_device, enable, layout, channels, float(rate_sps), clock,
+                               layout.column_decoder(),
+                               tuple(names.index(ch) for ch in channels),
+                               names.index("timestamp") if "timestamp" in names else None)
 
     def read_stream(self, timeout_s: float) -> list[AdcSample]:
         """The samples captured since the last call, oldest first, scan by scan (each scan
         gives one sample per stream channel, in the order given); [] when none arrived
         within ``timeout_s``. DeviceNotFound when the device went away; TransportError when
         the buffer was switched off behind our back."""
+        stream, buffer, read_ns = self._read_chunk(timeout_s)
+        if not buffer:
+            if timeout_s <= 0:
+                self._check_enabled(stream)
+            return []
+        values, used = stream.layout.decode(buffer)
+        stream.pending = buffer[used:]
+        return self._samples(stream, values, read_ns)
+
+    def read_scans(self, timeout_s: float) -> tuple[Sequence[int], list[Sequence[int]]]:
+        """The scans captured since the last call as ``(stamps, columns)``: stamps in
+        CLOCK_MONOTONIC ns, one column of codes per stream channel in the stream's order
+        (scale them with :meth:`scale`). For a session that reads a few scans at a time: no
+        numpy call and no :class:`AdcSample` per value. Errors as :meth:`read_stream`, except
+        that a non-blocking call (``timeout_s`` 0) that finds nothing does not look at the
+        buffer's ``enable``: call :meth:`check_stream` when scans stop coming."""
+        stream, buffer, read_ns = self._read_chunk(timeout_s)
+        if stream.columns is None:
+            raise ValueError(f"{stream.char_device}: an element repeats: use read_stream")
+        if not buffer:
+            return (), []
+        decoded, used = stream.columns.decode(buffer)
+        stream.pending = buffer[used:]
+        if not used:
+            return (), []
+        codes = [decoded[i] for i in stream.channel_columns]
+        k = stream.stamp_column
+        clock_id = _CLOCKS.get(stream.clock) if stream.clock else None
+        if k is not None and clock_id is not None:
+            if clock_id == time.CLOCK_MONOTONIC:
+                return decoded[k], codes
+            offset = time.clock_gettime_ns(clock_id) - time.monotonic_ns()
+            return [stamp - offset for stamp in decoded[k]], codes
+        period_ns = 1e9 / stream.rate_sps
+        n = len(decoded[0])
+        return [read_ns - round((n - 1 - i) * period_ns) for i in range(n)], codes
+
+    def check_stream(self) -> None:
+        """TransportError when the buffer was switched off behind our back."""
+        if self._stream is None:
+            raise TransportError(f"{self.description}: no stream running")
+        self._check_enabled(self._stream)
+
+    def _read_chunk(self, timeout_s: float) -> tuple[_Stream, bytes, int]:
+        """Wait up to ``timeout_s`` for the character device; (stream, what is pending plus
+        what was read, when the read returned); the bytes are empty when nothing came."""
         stream = self._stream
         if stream is None:
             raise TransportError(f"{self.description}: no stream running")
-        ready, _, _ = select.select([stream.fd], [], [], max(0.0, timeout_s))
-        if not ready:
-            self._check_enabled(stream)
-            return []
+        if timeout_s > 0:
+            ready, _, _ = select.select([stream.fd], [], [], timeout_s)
+            if not ready:
+                self._check_enabled(stream)
+                return stream, b"", 0
         try:
             data = os.read(stream.fd, READ_SCANS * stream.layout.scan_bytes)
         except BlockingIOError:
-            return []
+            return stream, b"", 0
         except OSError as exc:
             if exc.errno == errno.ENODEV:
                 raise DeviceNotFound(f"{stream.char_device}: IIO device went away") from exc
@@ -572,10 +691,7 @@ class IioAdc:
         read_ns = time.monotonic_ns()
         if not data:
             raise DeviceNotFound(f"{stream.char_device}: end of file: IIO device went away")
-        buffer = stream.pending + data
-        values, used = stream.layout.decode(buffer)
-        stream.pending = buffer[used:]
-        return self._samples(stream, values, read_ns)
+        return stream, stream.pending + data if stream.pending else data, read_ns
 
     def stop_stream(self) -> None:
         """Disable the buffer, discard what is left of the capture and close the character
@@ -727,8 +843,9 @@ class IioAdc:
     def _check_enabled(self, stream: _Stream) -> None:
         if _read_attr(stream.enable_path).strip() == "0":
             raise TransportError(f"{stream.enable_path}: the buffer was switched off behind our "
-                                 "back (the driver refused the scan: ti-ads1015 buffers one "
-                                 "channel at a time and needs a trigger; or another process)")
+                                 "back (the driver refused the scan, e.g. ti-ads1015 buffers "
+                                 "one channel at a time; a triggered buffer without its "
+                                 "trigger; or another process)")
 
     def _samples(self, stream: _Stream, values: dict[str, np.ndarray],
                  read_ns: int) -> list[AdcSample]:

@@ -299,3 +299,50 @@ def test_emitter_is_off_after_a_bus_error_and_after_close(tmp_path):
     finally:
         session.close()
         twins.close()
+
+
+# two heads on an ADS7950 (ti-ads7950: a triggered buffer of several channels), one capture
+PSD_BUF = {**PSD, "name": "psd_buf_a", "adc": "iio", "iio_device": "ads7950",
+           "iio_trigger": "percept-1khz", "buffered": True, "scan_rate_sps": 1000.0,
+           "data_rate_sps": 0, "rate_hz": 50.0, "channels": ["voltage0", "voltage1"]}
+PSD_BUF_B = {**PSD_BUF, "name": "psd_buf_b", "channels": ["voltage2", "voltage3"],
+             "emitter_gpio": "/sys/class/gpio/gpio18/value", "mount": [0.05, 0.12, 90.0]}
+
+
+def test_buffered_capture_serves_two_pulsed_heads_and_survives_removal(tmp_path,
+                                                                        daemon_and_client):
+    cfg = config(tmp_path, PSD_BUF, PSD_BUF_B)
+    daemon, client = daemon_and_client(cfg)
+    prefix = cfg.bus.prefix
+    ranges = {name: Collector(client, f"{prefix}/psd/{name}/range", messages.RANGE)
+              for name in ("psd_buf_a", "psd_buf_b")}
+    wait_for(lambda: all(len(c.snapshot()) >= 20 for c in ranges.values()), 15, "ranges")
+    for name, collector in ranges.items():
+        for message in collector.snapshot()[-10:]:
+            truth = true_range(daemon, name, messages.stamp_ns(message.header))
+            assert message.range == pytest.approx(truth, rel=0.03)
+    device = daemon.devices["psd_buf_a"]
+    assert device.state == "STREAMING"
+    twin = daemon.twins.by_device["psd_buf_a"].twin
+    twin.fault("remove_device")
+    wait_for(lambda: device.state == "BACKOFF", 5, "BACKOFF")
+    assert "went away" in device.last_error or "ads7950" in device.last_error
+    twin.fault("restore_device", {"device_number": 2})
+    wait_for(lambda: device.state == "STREAMING" and device.reconnects >= 1, 10, "back")
+    published = device.published
+    wait_for(lambda: device.published >= published + 5, 5, "publishing again")
+
+
+@pytest.mark.parametrize(("change", "key", "text"), [
+    ({"adc": "ads1115"}, "buffered", "iio"),
+    ({"iio_device": "ads1015"}, "buffered", "one channel at a time"),
+    ({"iio_device": "mcp3008"}, "buffered", "no buffered capture"),
+    ({"iio_trigger": ""}, "iio_trigger", "needs iio_trigger"),
+    ({"scan_rate_sps": 100.0}, "scan_rate_sps", "at least 2"),
+    ({"data_rate_sps": 250}, "data_rate_sps", "no sampling frequency"),
+    ({"buffered": False, "emitters_together": True}, "emitters_together", "buffered"),
+])
+def test_buffered_psd_configs_the_driver_cannot_serve_are_refused(tmp_path, change, key, text):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**PSD_BUF, **change})
+    assert caught.value.key == key and text in str(caught.value)

@@ -1,0 +1,381 @@
+"""PSD session on a buffered IIO capture: every PSD on one converter from one triggered stream.
+
+The converter scans all the PSDs' channels continuously (an IIO triggered buffer, e.g. the
+ti-ads7950 driver paced by an hrtimer trigger at ``scan_rate_sps``), each scan stamped by the
+kernel. The session only switches the emitters and sorts the scans by their stamps, so a
+cycle of N pulsed heads costs N + 1 wake-ups and no read that waits for a conversion (the
+one-shot :class:`~drivers.psd.psd_session.PsdSession` makes four reads a head, each waiting
+for its conversion).
+
+A cycle (``1 / rate_hz``) is N + 1 equal slots: slot 0 with every emitter off, then one slot
+per pulsed head with its emitter on. Decision: one all-off slot for everyone, not each head
+taking its background while another head's emitter is on: a head that sees a neighbour's
+spot (crosstalk) would subtract that light from its own signal. With ``together`` (heads that
+cannot see each other's spots, e.g. looking different ways) every emitter pulses in one
+slot: two slots a cycle, however many heads, and a wake-up fewer per head after the first.
+The slots are windows of scan stamps::
+
+    |<- slot 0: all off ->|<- slot 1: head A on ->|<- slot 2: head B on ->|<- slot 0 ...
+     t1+settle ....... t0  t1+settle ......... t0  t1+settle ......... t0
+
+where t0 / t1 are the clock just before / after the emitter writes of a slot boundary, and
+``settle_s`` keeps out the scans converted while the emitter and the amplifiers settle.
+
+A head's measurement: the mean codes of its on-window minus the background, which is the
+all-off windows before and after interpolated to the on-window's mean stamp (a linear drift
+of ambient light cancels); the result comes one slot after the following all-off window
+closes, about one cycle after the pulse. The stamp is the on-window's mean scan stamp. A code
+at the converter's limit anywhere in the windows used makes the measurement SATURATED. A head
+without an emitter (continuous) averages every window of its cycle and subtracts its
+calibrated dark current, as the one-shot session does.
+
+Mains-lit rooms: lights flicker at 100 or 120 Hz; a slot of a few ms averages only part of a
+flicker period, so the background differs between slots. Choose ``rate_hz`` so that a slot
+spans whole flicker periods, or accept the residual (the quality figure reports background).
+
+Units: currents [A], volts [V], times CLOCK_MONOTONIC ns unless named ``_s``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from drivers.adc.base import ChannelScale
+from drivers.errors import DeviceTimeout, DriverError, UnsupportedSetting
+from drivers.psd.psd_session import PsdReading, PsdSensor, PsdStatus, interpret
+from drivers.session import ChannelStats, Measurement
+
+STALL_S = 0.5          # no scan for this long: ask the driver whether the buffer still runs
+TIMEOUT_S = 2.0        # no scan for this long while it runs: DeviceTimeout
+READ_SCANS = 64        # scans one read_scans call returns at most (drivers.adc.iio)
+
+
+class ScanStream(Protocol):
+    """What the session needs of a buffered backend (:class:`drivers.adc.iio.IioAdc`)."""
+
+    description: str
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def scale(self, channel: str) -> ChannelScale: ...
+
+    def start_stream(self, channels: tuple[str, ...], rate_sps: float) -> None: ...
+
+    def read_scans(self, timeout_s: float) -> tuple[Sequence[int], list[Sequence[int]]]: ...
+
+    def check_stream(self) -> None: ...
+
+    def stop_stream(self) -> None: ...
+
+
+@dataclass
+class _Window:
+    """Scans stamped in [start, end) while one slot's emitters were settled."""
+
+    cycle: int
+    slot: int
+    start_ns: int
+    end_ns: int
+    sums: list[int]
+    n: int = 0
+    stamp_sum: int = 0
+    clipped: list[bool] = field(default_factory=list)
+
+    def mean_stamp(self) -> int:
+        return self.stamp_sum // self.n if self.n else (self.start_ns + self.end_ns) // 2
+
+
+class PsdStreamSession:
+    """Measures every PSD on one streaming converter, ``rate_hz`` times a second."""
+
+    def __init__(self, adc: ScanStream, sensors: Sequence[PsdSensor], rate_hz: float,
+                 settle_s: float, scan_rate_sps: float, together: bool = False,
+                 stop: threading.Event | None = None,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.adc = adc
+        self.sensors = list(sensors)
+        self.channels = tuple(s.name for s in sensors)
+        self.pulsed = [s for s in self.sensors if s.emitter is not None]
+        # the heads lit in each slot: slot 0 none; then one head a slot, or all in slot 1
+        self._lit: list[list[PsdSensor]] = [[]]
+        if self.pulsed:
+            self._lit += [self.pulsed] if together else [[sensor] for sensor in self.pulsed]
+        self._on_slot = {sensor.name: k for k, lit in enumerate(self._lit) for sensor in lit}
+        self.slots = len(self._lit)
+        self.slot_ns = int(1e9 / rate_hz / self.slots)
+        self.settle_ns = int(settle_s * 1e9)
+        self.scan_rate_sps = scan_rate_sps
+        self.stop = stop or threading.Event()
+        self.sleep = sleep
+        wired: list[str] = []
+        for sensor in self.sensors:
+            for channel in (sensor.channel1, sensor.channel2):
+                if channel not in wired:
+                    wired.append(channel)
+        self.stream_channels = tuple(wired)
+        self._columns = {s.name: (wired.index(s.channel1), wired.index(s.channel2))
+                         for s in self.sensors}
+        self._stats = {s.name: ChannelStats(extra={"saturated": 0, "no_spot": 0,
+                                                   "off_device": 0, "overruns": 0,
+                                                   "empty_windows": 0})
+                       for s in self.sensors}
+        self._scales: list[ChannelScale] = []
+        self._tops: list[int] = []
+        self._bottoms: list[int | None] = []
+        self._windows: list[_Window] = []
+        self._slot = 0
+        self._cycle = 0
+        self._next_ns = 0
+        self._last_scan_ns = 0
+        self._streaming = False
+
+    # -- life cycle ------------------------------------------------------------------------
+
+    def open(self) -> None:
+        try:
+            self.adc.open()
+        except ValueError as exc:
+            raise UnsupportedSetting(str(exc)) from exc
+        try:
+            self._scales = []
+            for channel in self.stream_channels:
+                try:
+                    scale = self.adc.scale(channel)
+                except ValueError as exc:
+                    raise UnsupportedSetting(str(exc)) from exc
+                if scale.raw_max >= 2 ** 62:
+                    raise UnsupportedSetting(
+                        f"{self.adc.description}: the code width of {channel} is unknown, "
+                        "so saturation could not be seen: no position from it")
+                self._scales.append(scale)
+            # the codes at which a channel clips (ChannelScale.saturated, per column)
+            self._tops = [scale.raw_max for scale in self._scales]
+            self._bottoms = [scale.raw_min if scale.raw_min < 0 else None
+                             for scale in self._scales]
+            for sensor in self.pulsed:
+                assert sensor.emitter is not None
+                sensor.emitter.open()
+                sensor.emitter.set(False)
+            try:
+                self.adc.start_stream(self.stream_channels, self.scan_rate_sps)
+            except ValueError as exc:
+                raise UnsupportedSetting(str(exc)) from exc
+            self._streaming = True
+        except Exception:
+            self.close()
+            raise
+        now = time.monotonic_ns()
+        self._windows = [self._new_window(0, 0, now)]
+        self._slot, self._cycle = 0, 0
+        self._next_ns = now + self.slot_ns
+        self._last_scan_ns = now
+
+    def close(self) -> None:
+        for sensor in self.pulsed:
+            assert sensor.emitter is not None
+            with contextlib.suppress(DriverError):
+                sensor.emitter.set(False)
+            sensor.emitter.close()
+        if self._streaming:
+            self._streaming = False
+            with contextlib.suppress(DriverError):
+                self.adc.stop_stream()
+        self.adc.close()
+
+    def stats(self, channel: str) -> ChannelStats:
+        return self._stats[channel]
+
+    # -- the cycle -------------------------------------------------------------------------
+
+    def poll(self) -> list[Measurement]:
+        """Wait for the next slot boundary and switch the emitters; at the end of an all-off
+        window, read the buffer, sort the scans into their windows and return the
+        measurements those windows complete (one read a cycle: the kernel buffer holds the
+        cycle's scans meanwhile)."""
+        wait_ns = self._next_ns - time.monotonic_ns()
+        if wait_ns > 0:
+            if wait_ns > 100_000_000:
+                self.stop.wait(wait_ns / 1e9)
+            else:
+                self.sleep(wait_ns / 1e9)
+            if self.stop.is_set():
+                return []
+        slot = (self._slot + 1) % self.slots
+        cycle = self._cycle + (slot == 0)
+        t0 = time.monotonic_ns()
+        try:
+            self._switch(slot)
+        finally:
+            t1 = time.monotonic_ns()
+            self._windows[-1].end_ns = t0
+            self._windows.append(self._new_window(cycle, slot, t1 + self.settle_ns))
+            self._slot, self._cycle = slot, cycle
+        self._next_ns += self.slot_ns
+        if t1 - self._next_ns > self.slot_ns:
+            # fell more than a slot behind: restart the schedule, count it
+            for sensor in self.sensors:
+                self._stats[sensor.name].extra["overruns"] += 1
+            self._next_ns = t1 + self.slot_ns
+        if slot > 1:
+            return []           # nothing completes here: the scans wait in the buffer
+        self._take_scans(t1)
+        return self._complete()
+
+    def _new_window(self, cycle: int, slot: int, start_ns: int) -> _Window:
+        width = len(self.stream_channels)
+        return _Window(cycle, slot, start_ns, 1 << 62, [0] * width, clipped=[False] * width)
+
+    def _switch(self, slot: int) -> None:
+        """Emitters for ``slot``: the previous slot's heads off first, then this one's on."""
+        for sensor in self._lit[self._slot]:
+            sensor.emitter.set(False)       # type: ignore[union-attr]
+        for sensor in self._lit[slot]:
+            sensor.emitter.set(True)        # type: ignore[union-attr]
+
+    def _take_scans(self, now_ns: int) -> None:
+        """Read what the buffer holds and add each scan to the window its stamp falls in."""
+        got = 0
+        while True:
+            stamps, columns = self.adc.read_scans(0)
+            if stamps:
+                got += len(stamps)
+                self._sort(stamps, columns)
+            if len(stamps) < READ_SCANS:
+                break
+        if got:
+            self._last_scan_ns = now_ns
+            return
+        quiet_s = (now_ns - self._last_scan_ns) / 1e9
+        if quiet_s > STALL_S:
+            self.adc.check_stream()                  # TransportError: switched off
+            if quiet_s > TIMEOUT_S:
+                raise DeviceTimeout(f"{self.adc.description}: no scan for {quiet_s:.1f} s "
+                                    "(the trigger stopped?)")
+
+    def _sort(self, stamps: Sequence[int], columns: list[Sequence[int]]) -> None:
+        """Add the scans (stamps ascending, as the kernel pushes them) to the windows they
+        fall in; scans in a settling gap, or older than every window kept, are dropped."""
+        for window in self._windows:
+            if window.end_ns <= stamps[0]:
+                continue
+            lo = bisect.bisect_left(stamps, window.start_ns)
+            hi = bisect.bisect_left(stamps, window.end_ns, lo)
+            if hi > lo:
+                window.n += hi - lo
+                window.stamp_sum += sum(stamps[lo:hi])
+                sums, clipped = window.sums, window.clipped
+                for i, (column, top, bottom) in enumerate(zip(columns, self._tops,
+                                                              self._bottoms, strict=True)):
+                    part = column[lo:hi]
+                    sums[i] += sum(part)
+                    if max(part) >= top or (bottom is not None and min(part) <= bottom):
+                        clipped[i] = True
+            if hi >= len(stamps):
+                break
+
+    def _complete(self) -> list[Measurement]:
+        """The measurements the window that just closed completes: with no emitter, its own
+        cycle; else, when it is an all-off window, the cycle before it."""
+        windows = self._windows
+        closed = windows[-2]
+        if not self.pulsed:
+            self._windows = windows[-1:]
+            return self._measure_continuous([closed])
+        if closed.slot != 0 or closed.cycle == 0:
+            return []
+        cycle = closed.cycle - 1
+        mine = {w.slot: w for w in windows if w.cycle == cycle}
+        out = []
+        for sensor in self.pulsed:
+            reading = self._measure_pulsed(sensor, mine.get(0),
+                                           mine.get(self._on_slot[sensor.name]), closed)
+            if reading is not None:
+                out.append(Measurement(sensor.name, reading))
+        out.extend(self._measure_continuous(list(mine.values())))
+        self._windows = [w for w in windows if w.cycle > cycle]
+        return out
+
+    # -- arithmetic ------------------------------------------------------------------------
+
+    def _means(self, windows: Sequence[_Window], columns: tuple[int, int]
+               ) -> tuple[float, float, int, bool] | None:
+        """Mean volts of two columns over ``windows``, their mean stamp, whether any clipped."""
+        n = sum(w.n for w in windows)
+        if n == 0:
+            return None
+        a, b = columns
+        scale_a, scale_b = self._scales[a], self._scales[b]
+        code_a = sum(w.sums[a] for w in windows) / n
+        code_b = sum(w.sums[b] for w in windows) / n
+        stamp = sum(w.stamp_sum for w in windows) // n
+        clipped = any(w.clipped[a] or w.clipped[b] for w in windows)
+        return ((code_a + scale_a.offset) * scale_a.scale_v,
+                (code_b + scale_b.offset) * scale_b.scale_v, stamp, clipped)
+
+    def _measure_pulsed(self, sensor: PsdSensor, before: _Window | None, on: _Window | None,
+                        after: _Window) -> PsdReading | None:
+        stats = self._stats[sensor.name]
+        columns = self._columns[sensor.name]
+        lit = self._means([on], columns) if on is not None else None
+        dark = [m for m in (self._means([w], columns) for w in (before, after) if w is not None)
+                if m is not None]
+        if lit is None or not dark:
+            stats.extra["empty_windows"] += 1
+            stats.bad_frames += 1
+            return None
+        on1, on2, stamp, clipped = lit
+        if len(dark) == 2 and dark[1][2] != dark[0][2]:
+            # ambient interpolated to the pulse's mean stamp
+            w = (stamp - dark[0][2]) / (dark[1][2] - dark[0][2])
+            off1 = dark[0][0] + w * (dark[1][0] - dark[0][0])
+            off2 = dark[0][1] + w * (dark[1][1] - dark[0][1])
+        else:
+            off1 = sum(d[0] for d in dark) / len(dark)
+            off2 = sum(d[1] for d in dark) / len(dark)
+        clipped = clipped or any(d[3] for d in dark)
+        r = sensor.transimpedance_ohm
+        reading = interpret(sensor, (on1 - off1) / r, (on2 - off2) / r, (off1 + off2) / r,
+                            clipped, True, sensor.temperature_c(), stamp, time.monotonic_ns())
+        self._count(sensor, reading)
+        return reading
+
+    def _measure_continuous(self, windows: Sequence[_Window]) -> list[Measurement]:
+        """Heads without an emitter: the mean over ``windows``, minus the dark current."""
+        out = []
+        for sensor in self.sensors:
+            if sensor.emitter is not None:
+                continue
+            means = self._means(windows, self._columns[sensor.name])
+            if means is None:
+                self._stats[sensor.name].extra["empty_windows"] += 1
+                self._stats[sensor.name].bad_frames += 1
+                continue
+            v1, v2, stamp, clipped = means
+            temperature = sensor.temperature_c()
+            dark1, dark2 = sensor.dark.at(temperature)
+            r = sensor.transimpedance_ohm
+            reading = interpret(sensor, v1 / r - dark1, v2 / r - dark2, dark1 + dark2, clipped,
+                                False, temperature, stamp, time.monotonic_ns())
+            self._count(sensor, reading)
+            out.append(Measurement(sensor.name, reading))
+        return out
+
+    def _count(self, sensor: PsdSensor, reading: PsdReading) -> None:
+        stats = self._stats[sensor.name]
+        if reading.status is PsdStatus.SATURATED:
+            stats.bad_frames += 1
+            stats.extra["saturated"] += 1
+        else:
+            stats.frames += 1
+            if reading.status is PsdStatus.NO_SPOT:
+                stats.extra["no_spot"] += 1
+            elif reading.status is PsdStatus.OFF_DEVICE:
+                stats.extra["off_device"] += 1

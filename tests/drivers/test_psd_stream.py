@@ -1,0 +1,201 @@
+"""The buffered PSD session against the ti-ads7950 IIO twin: windows, background, faults."""
+
+import math
+import os
+import threading
+import time
+
+import pytest
+
+from drivers.adc.iio import IioAdc
+from drivers.errors import TransportError
+from drivers.gpio import GpioLine
+from drivers.psd.position import DarkCurrent, Triangulation
+from drivers.psd.psd_session import PsdSensor, PsdStatus
+from drivers.psd.psd_stream import PsdStreamSession
+from sims.analog import AnalogInputs
+from sims.iio_tree import FakeIioDevice
+from sims.psd_physics import PsdHead
+from sims.world import Pose2D, World
+
+GEOMETRY = Triangulation(baseline_m=0.08, focal_length_m=0.025, psd_offset_m=0.0033)
+L = 0.006
+R = 470e3
+TRIGGER = "percept-1khz"
+
+
+def _gpio(root, n):
+    path = f"{root}/gpio{n}/value"
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        f.write("0\n")
+
+    def on():
+        with open(path, "rb") as f:
+            return f.read(1) == b"1"
+
+    return path, on
+
+
+class Rig:
+    """Two PSD heads (walls at 1.5 m ahead and 0.8 m behind) on one ADS7950 twin."""
+
+    def __init__(self, tmp, ambient_a=0.0, pulsed=(True, True), ambient_drift_a_per_s=0.0):
+        self.pins = AnalogInputs(seed=2)
+        self.world = World([[1.5, -5.0, 1.5, 5.0], [-0.8, -5.0, -0.8, 5.0]])
+        self.fake = FakeIioDevice(f"{tmp}/sys", f"{tmp}/dev", self.pins, template="ads7950",
+                                  trigger=TRIGGER)
+        self.heads, self.sensors = [], []
+        for k, yaw in enumerate((0.0, 180.0)):
+            path, on = _gpio(f"{tmp}/gpio", 17 + k)
+            head = PsdHead(self.world, Pose2D.from_degrees(0, 0, yaw), GEOMETRY, length_m=L,
+                           transimpedance_ohm=R, ambient_a=ambient_a, emitter_on=on,
+                           seed=10 + k, start_mono_ns=0)
+            if ambient_drift_a_per_s:
+                base = ambient_a
+                head_ref = head
+
+                def drifting(mono_ns, electrode, head=head_ref, base=base):
+                    phase = mono_ns / 1e9 % 2.0          # a triangle: up 1 s, down 1 s
+                    ramp = phase if phase < 1.0 else 2.0 - phase
+                    head.ambient_a = base + ambient_drift_a_per_s * ramp
+                    return head.electrode_volts(electrode, mono_ns)
+
+                self.pins.connect(2 * k, lambda t, d=drifting: d(t, 1))
+                self.pins.connect(2 * k + 1, lambda t, d=drifting: d(t, 2))
+            else:
+                self.pins.connect(2 * k, head.source(1))
+                self.pins.connect(2 * k + 1, head.source(2))
+            self.heads.append(head)
+            self.sensors.append(PsdSensor(
+                f"psd{k}", f"voltage{2 * k}", f"voltage{2 * k + 1}", L, R, DarkCurrent(),
+                20e-9, 1e-6, GEOMETRY, GpioLine(path) if pulsed[k] else None))
+        self.adc = IioAdc("ads7950", iio_root=f"{tmp}/sys", dev_dir=f"{tmp}/dev",
+                          trigger=TRIGGER)
+
+    def __enter__(self):
+        self.fake.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.fake.close()
+
+    def session(self, rate_hz=50.0, scan_rate=1000.0, together=False):
+        return PsdStreamSession(self.adc, self.sensors, rate_hz, 0.0003, scan_rate,
+                                together=together, stop=threading.Event())
+
+
+def _collect(session, n_each):
+    got = {s.name: [] for s in session.sensors}
+    for _ in range(20 * n_each * len(got)):
+        for m in session.poll():
+            got[m.channel].append(m.value)
+        if all(len(v) >= n_each for v in got.values()):
+            break
+    return got
+
+
+def test_two_pulsed_heads_range_their_walls_through_one_stream(tmp_path):
+    with Rig(tmp_path) as rig:
+        session = rig.session()
+        session.open()
+        try:
+            got = _collect(session, 10)
+        finally:
+            session.close()
+    for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
+        readings = got[name]
+        assert len(readings) >= 10
+        assert all(r.status is PsdStatus.OK and r.pulsed for r in readings)
+        for r in readings:
+            assert r.range_m == pytest.approx(truth, rel=0.01)
+        stamps = [r.stamp_mono_ns for r in readings]
+        gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+        assert all(gap == pytest.approx(20e6, rel=0.25) for gap in gaps)
+    assert session.stats("psd0").extra["empty_windows"] == 0
+    assert not rig.fake.errors
+    # the emitters are off after close
+    assert not rig.heads[0].emitter_on() and not rig.heads[1].emitter_on()
+
+
+def test_heads_that_cannot_see_each_other_pulse_together(tmp_path):
+    with Rig(tmp_path) as rig:
+        session = rig.session(together=True)
+        assert session.slots == 2
+        levels = []
+
+        def sleep(seconds):
+            levels.append((rig.heads[0].emitter_on(), rig.heads[1].emitter_on()))
+            time.sleep(seconds)
+
+        session.sleep = sleep
+        session.open()
+        try:
+            got = _collect(session, 6)
+        finally:
+            session.close()
+    assert set(levels) == {(False, False), (True, True)}
+    for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
+        assert all(r.range_m == pytest.approx(truth, rel=0.01) for r in got[name])
+
+
+def test_strong_and_drifting_ambient_light_is_cancelled(tmp_path):
+    # ambient light of 2-8 uA, over 3x the signal at 1.5 m, ramping by 6 uA a second (a cloud
+    # passing): a background taken ~13 ms before the pulse would be 4 % of the signal off
+    with Rig(tmp_path, ambient_a=2e-6, ambient_drift_a_per_s=6e-6) as rig:
+        session = rig.session()
+        session.open()
+        try:
+            got = _collect(session, 8)
+        finally:
+            session.close()
+    for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
+        assert got[name]
+        for r in got[name]:
+            assert r.status is PsdStatus.OK
+            assert r.range_m == pytest.approx(truth, rel=0.015)
+            assert r.background_a > 1.9e-6
+
+
+def test_continuous_head_beside_a_pulsed_one(tmp_path):
+    with Rig(tmp_path, pulsed=(True, False)) as rig:
+        rig.heads[1].emitter_on = lambda: True          # always lit
+        session = rig.session()
+        assert session.slots == 2
+        session.open()
+        try:
+            got = _collect(session, 5)
+        finally:
+            session.close()
+    assert all(r.pulsed for r in got["psd0"]) and not any(r.pulsed for r in got["psd1"])
+    assert got["psd1"][-1].range_m == pytest.approx(0.8, rel=0.02)
+
+
+def test_stuck_channel_makes_the_measurement_saturated(tmp_path):
+    with Rig(tmp_path) as rig:
+        rig.pins.stick(1, 5.0)                          # electrode 2 of psd0 at the rail
+        session = rig.session()
+        session.open()
+        try:
+            got = _collect(session, 4)
+        finally:
+            session.close()
+    assert all(r.status is PsdStatus.SATURATED and math.isnan(r.position_m)
+               for r in got["psd0"])
+    assert all(r.status is PsdStatus.OK for r in got["psd1"])
+    assert session.stats("psd0").extra["saturated"] >= 4
+
+
+def test_buffer_switched_off_behind_our_back_is_a_transport_error(tmp_path):
+    with Rig(tmp_path) as rig:
+        session = rig.session()
+        session.open()
+        try:
+            _collect(session, 2)
+            with open(f"{rig.fake.path}/buffer0/enable", "w") as f:
+                f.write("0\n")
+            with pytest.raises(TransportError, match="switched off"):
+                for _ in range(500):
+                    session.poll()
+        finally:
+            session.close()
