@@ -148,6 +148,9 @@ std_msgs/Header header
 percept_msgs/LandmarkDetection[] detections
 """,
     # sparse optic flow [px/frame] on a grid, its focus of expansion [px] and time to contact
+    # [s]: time_to_contact is the surface ahead's (the vectors around the FOE, over a baseline
+    # of ahead_baseline_s), with its standard error and status (0 ok, 1 no FOE, 2 too few
+    # vectors ahead); time_to_contact_field the whole field's fit
     "percept_msgs/msg/OpticFlow": """
 std_msgs/Header header
 float32[] x
@@ -161,6 +164,11 @@ float64 foe_y
 float64 foe_residual_px
 float64 time_to_contact
 uint32 vectors_used
+float64 time_to_contact_sigma
+uint8 time_to_contact_status
+uint32 ahead_vectors
+float64 ahead_baseline_s
+float64 time_to_contact_field
 """,
 }
 

@@ -26,7 +26,19 @@ EPE statistics are over the grid points where both ours (stride 8) and PyrLK rep
 (ours: full flow; PyrLK: status 1); "cover" is each method's own share of grid points with a
 flow. FOE and TTC are our estimators run on ours and on PyrLK's flow. Times are per frame pair,
 best of 5, OpenCV with its default threads (the machine's load is printed first). The flow
-worker's budget at 25 frames/s is 40 ms: the "worker" lines are flow + FOE + TTC.
+worker's budget at 25 frames/s is 40 ms: the "worker" lines are flow + FOE + whole-field TTC +
+the TTC ahead (:func:`processing.flow.flow_near` on the disc of 120 px around the FOE, the
+worker's 60 px at downscale 2, and :func:`processing.flow.time_to_contact_ahead`).
+
+The built-in room: ``camera_left`` of the built-in robot (0.35 m above the floor, mount
+(0.15, 0.06) m, 6 mm lens, 768 x 576 square sites, 50 dB noise, 8-bit) on the first leg of the
+default loop at 0.3 m/s, straight at the far wall (16 s ahead at the start, 2.9 s at the end)
+with the side walls and the floor in view; every frame of the leg through
+:class:`processing.workers.flow.FlowWorker` with its default parameters (downscale 2, window
+15, 8 px grid). Truth: the range along the heading / speed. Printed: the whole-field fit
+(``time_to_contact_field``), the TTC ahead over one frame (the same disc, the published
+vectors), the worker's TTC ahead (the adaptive baseline) with its standard error, and the
+worker's time per frame (768 x 576 mono8 message in, OpticFlow message built).
 """
 
 from __future__ import annotations
@@ -40,18 +52,25 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from acquisition import messages
+from acquisition.config import parse
+from processing import images
 from processing.flow import (
     FLOW_FULL,
+    TAU_OK,
     flow_grid,
+    flow_near,
     flow_vectors,
     focus_of_expansion,
     lucas_kanade,
     motion_field,
     time_to_contact,
+    time_to_contact_ahead,
 )
+from processing.workers.flow import FlowWorker
 from sims.video.camera import CameraModel, Lens, SensorGeometry
-from sims.video.scene import Appearance, Material
-from sims.world import Pose2D, ScriptedPath, World
+from sims.video.scene import Appearance, Material, default_appearance
+from sims.world import DEFAULT_LOOP, Pose2D, ScriptedPath, World, default_world
 
 FRAME_S = 0.04
 WINDOW = 15
@@ -60,6 +79,10 @@ STRIDE = 8
 SNR_DB = 50.0
 SENSOR = SensorGeometry(768, 576, 6.3917, 4.8)
 PLAIN = Material((0.5, 0.5, 0.5), contrast=0.0)
+AHEAD_RADIUS = 120.0      # px at 768 x 576: the worker's 60 px at downscale 2
+ROOM_SPEED = 0.3
+ROOM_CAMERA = CameraModel(sensor=SENSOR, lens=Lens(6.0), height_m=0.35,
+                          mount=Pose2D(0.15, 0.06, 0.0))
 
 
 def appearance(seed: int) -> Appearance:
@@ -183,6 +206,25 @@ def epe(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.hypot(est[:, 0] - truth[:, 0], est[:, 1] - truth[:, 1])
 
 
+def ahead_time(pair: Pair, scale: int, clock: Callable[[], float] = time.perf_counter
+               ) -> float:
+    """Seconds per frame pair of the TTC ahead alone at 768 x 576 / ``scale`` (the worker's
+    radius and grid): the disc's flow (:func:`processing.flow.flow_near`) and the fit."""
+    prev, nxt = pair.prev, pair.next
+    if scale > 1:
+        size = (SENSOR.sites_h // scale, SENSOR.sites_v // scale)
+        prev, nxt = (cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (prev, nxt))
+    radius = AHEAD_RADIUS / scale
+    foe = (SENSOR.sites_h / 2 / scale - 0.5, SENSOR.sites_v / 2 / scale - 0.5)
+
+    def run() -> None:
+        near_p, near_f = flow_near(prev, nxt, foe, radius, WINDOW, stride=STRIDE,
+                                   levels=LEVELS)
+        time_to_contact_ahead(near_p, near_f, foe, FRAME_S, radius)
+
+    return best_time(run, 7, clock)
+
+
 def worker_time(pair: Pair, size: tuple[int, int] | None, stride: int,
                 clock: Callable[[], float] = time.perf_counter) -> float:
     """Seconds per frame pair of what a flow worker does: grey uint8 frames (downscaled to
@@ -202,8 +244,82 @@ def worker_time(pair: Pair, size: tuple[int, int] | None, stride: int,
             pts, flows = flow_vectors(vx, vy, valid, stride)
         fx_, fy_, _ = focus_of_expansion(pts, flows)
         time_to_contact(pts, flows, (fx_, fy_), FRAME_S)
+        # the TTC ahead: the disc's flow against a reference frame (here prev: the same work)
+        scale = 1 if size is None else SENSOR.sites_h // size[0]
+        radius = AHEAD_RADIUS / scale
+        near_p, near_f = flow_near(prev, nxt, (fx_, fy_), radius, WINDOW, stride=STRIDE // scale,
+                                   levels=LEVELS if size is None else LEVELS - 1)
+        time_to_contact_ahead(near_p, near_f, (fx_, fy_), FRAME_S, radius)
 
     return best_time(run, 7, clock)
+
+
+def room_run(seconds: float = 13.2, seed: int = 0) -> None:
+    """The flow worker on every frame of the built-in room's first leg (see the module
+    docstring): time to contact against the truth, and the worker's time per frame."""
+    world = World(default_world().segments,
+                  path=ScriptedPath(DEFAULT_LOOP, speed_m_s=ROOM_SPEED, yaw_rate_rad_s=0.3))
+    look = default_appearance(world)
+    cfg = parse({"worker": [{"name": "flow", "kind": "flow"}]}, "inline")
+    worker = FlowWorker(cfg, cfg.workers[0])
+    out: list[tuple[float, object]] = []
+    rng = np.random.default_rng(seed)
+    wall_ms, cpu_ms = [], []
+    n = int(round(seconds / FRAME_S)) + 1
+    for i in range(n):
+        t = i * FRAME_S
+        frame = to_uint8(ROOM_CAMERA.render(world, look, t), rng)
+        stamp = int(round(t * 1e9)) + 1
+        msg = images.message(frame, "mono8", stamp, "camera_left")
+        worker.publish = (lambda stream, msgtype, message, stamp_ns, t=t:
+                          out.append((t, message)))
+        w0, c0 = time.perf_counter(), time.process_time()
+        worker.handle("p/framegrabber/camera_left/image", messages.IMAGE, msg, stamp)
+        if i > 0:
+            wall_ms.append((time.perf_counter() - w0) * 1e3)
+            cpu_ms.append((time.process_time() - c0) * 1e3)
+    rows = []
+    for t, m in out:
+        pose = world.sensor_pose(ROOM_CAMERA.mount, t)
+        truth = float(world.raycast(pose, np.zeros(1), math.inf)[0]) / ROOM_SPEED
+        keep = np.asarray(m.valid) == FLOW_FULL
+        pts = np.column_stack([np.asarray(m.x)[keep], np.asarray(m.y)[keep]])
+        flows = np.column_stack([np.asarray(m.vx)[keep], np.asarray(m.vy)[keep]])
+        one = time_to_contact_ahead(pts, flows, (m.foe_x, m.foe_y), m.frame_interval,
+                                    AHEAD_RADIUS)
+        rows.append((t, truth, m.time_to_contact_field, one.tau, m.time_to_contact,
+                     m.time_to_contact_sigma, m.ahead_baseline_s, m.ahead_vectors,
+                     m.time_to_contact_status))
+    print(f"\nbuilt-in room, camera_left 0.35 m high, straight at the far wall at {ROOM_SPEED} "
+          f"m/s; the flow worker (defaults) on every frame, {len(rows)} pairs\n"
+          f"{'t':>5} {'true':>7} {'field':>13} {'ahead 1 fr':>14} {'worker ahead':>14} "
+          f"{'sigma':>6} {'baseline':>8} {'n':>4}")
+    for t, truth, field, one, ahead, sigma, base, n_used, _ in rows:
+        if round(t / FRAME_S) % 25 == 0 or t <= 0.2:
+            print(f"{t:5.2f} {truth:6.2f}s {field:6.2f} ({field / truth - 1:+4.0%}) "
+                  f"{one:6.2f} ({one / truth - 1:+4.0%}) {ahead:6.2f} ({ahead / truth - 1:+5.1%}) "
+                  f"{sigma:6.3f} {base:7.2f}s {n_used:4d}")
+    arr = np.array([r[:8] for r in rows if r[8] == TAU_OK], float)
+    truth, field, one, ahead, sigma, base = (arr[:, k] for k in range(1, 7))
+    settled = arr[:, 0] >= worker.params["ahead_max_frames"] * FRAME_S
+    rel = ahead / truth - 1
+    z = (ahead - truth) / sigma
+    print(f"  whole field: {np.min(field / truth):.0%}-{np.max(field / truth):.0%} of the "
+          f"truth; ahead over one frame: {np.min(one / truth):.0%}-{np.max(one / truth):.0%}")
+    print(f"  worker ahead, once the baseline could grow ({np.count_nonzero(settled)} of "
+          f"{len(arr)}, baselines {np.min(base[settled]):.2f}-{np.max(base[settled]):.2f} s): "
+          f"error median {np.median(rel[settled]):+.2%}, |error| max "
+          f"{np.max(np.abs(rel[settled])):.2%}, RMS {np.sqrt(np.mean(rel[settled] ** 2)):.2%}; "
+          f"|error| < 2 sigma {np.mean(np.abs(z[settled]) < 2):.0%}, RMS error / sigma "
+          f"{np.sqrt(np.mean(z[settled] ** 2)):.2f}")
+    print(f"  worker ahead, all {len(arr)}: error {np.min(rel):+.1%} to {np.max(rel):+.1%} "
+          f"(the first frames of the run, baseline building up)")
+    pct = (50, 90, 100)
+    w50, w90, wmax = np.percentile(wall_ms, pct)
+    c50, c90, cmax = np.percentile(cpu_ms, pct)
+    print(f"  worker time per 768 x 576 frame: wall median {w50:.1f} ms, p90 {w90:.1f}, max "
+          f"{wmax:.1f}; CPU median {c50:.1f} ms, p90 {c90:.1f}, max {cmax:.1f} "
+          f"(OpenCV threads {cv2.getNumThreads()})")
 
 
 def main() -> None:
@@ -299,13 +415,17 @@ def main() -> None:
                 use = ok & np.isfinite(est).all(axis=1)
                 fx_, fy_, res = focus_of_expansion(grid[use], est[use])
                 tau = time_to_contact(grid[use], est[use], (fx_, fy_), FRAME_S)
+                ahead = time_to_contact_ahead(grid[use], est[use], (fx_, fy_), FRAME_S,
+                                              AHEAD_RADIUS)
                 print(f"    our FOE + TTC on {name.split(',')[0]} flow: FOE ({fx_:.1f}, "
                       f"{fy_:.1f}) px, residual {res:.2f} px, TTC {tau:.3f} s "
-                      f"({100 * (tau / pair.tau - 1):+.1f} %)")
+                      f"({100 * (tau / pair.tau - 1):+.1f} %), ahead {ahead.tau:.3f} s "
+                      f"({100 * (ahead.tau / pair.tau - 1):+.1f} %)")
 
-    print("\nflow worker per frame pair (flow + FOE + TTC) on the first scene, budget 40 ms "
-          "at 25 frames/s\n(wall time with OpenCV's threads and with one; the CPU time of the "
-          "one-thread run, which other jobs on the machine do not inflate):")
+    room_run()
+    print("\nflow worker per frame pair (flow + FOE + TTC + TTC ahead) on the first scene, "
+          "budget 40 ms at 25 frames/s\n(wall time with OpenCV's threads and with one; the "
+          "CPU time of the one-thread run, which other jobs on the machine do not inflate):")
     threads = cv2.getNumThreads()
     configs = ((None, STRIDE, f"stride {STRIDE} at 768 x 576"), (None, 1, "dense at 768 x 576"),
                (half, 1, "dense at 384 x 288"))
@@ -319,6 +439,10 @@ def main() -> None:
               f"{single * 1e3:6.1f} ms (1 thread), CPU {cpu * 1e3:6.1f} ms "
               f"= {1 / cpu:4.0f} frames/s per core")
     cv2.setNumThreads(threads)
+    for scale in (1, 2):
+        print(f"  of which the TTC ahead (disc of {AHEAD_RADIUS / scale:.0f} px, grid "
+              f"{STRIDE} px, at 768 x 576 / {scale}): wall {ahead_time(pairs[0], scale) * 1e3:.1f}"
+              f" ms, CPU {ahead_time(pairs[0], scale, time.process_time) * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,13 @@ frame: x right, y down, z forward; metres, seconds.
   reweighted away.
 * :func:`time_to_contact`: for a translating camera the flow points away from the FOE with
   speed |p - F| / tau (equation 8.3 with 8.4); tau from a robust fit over many vectors.
+  Over the whole field that is a blend of every surface in view (in a room, mostly the near
+  floor and side walls).
+* :func:`time_to_contact_ahead`: the time to contact of the surface the camera heads for,
+  from the vectors within a radius of the FOE only, over a baseline of one or more frames
+  (:func:`flow_near` measures the flow of that region against an older reference frame, where
+  the flow of one frame is too small to measure), with its standard error and a status
+  (:data:`TAU_OK`, :data:`TAU_NO_FOE`, :data:`TAU_FEW_VECTORS`).
 * :func:`motion_field`: the exact image displacement of known 3-D points under a known camera
   motion (the discrete form of equation 8.3), the ground truth the estimators are scored against.
 
@@ -27,6 +34,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -36,12 +44,18 @@ __all__ = [
     "FLOW_FULL",
     "FLOW_NONE",
     "FLOW_NORMAL",
+    "TAU_FEW_VECTORS",
+    "TAU_NO_FOE",
+    "TAU_OK",
+    "TauAhead",
     "flow_grid",
+    "flow_near",
     "flow_vectors",
     "focus_of_expansion",
     "lucas_kanade",
     "motion_field",
     "time_to_contact",
+    "time_to_contact_ahead",
 ]
 
 FLOW_NONE = 0
@@ -51,6 +65,16 @@ FLOW_FULL = 1
 FLOW_NORMAL = 2
 """``valid`` code: normal flow only (aperture problem): (vx, vy) is the component of the motion
 along the window's dominant gradient direction; the component along the edge is unknown."""
+
+TAU_OK = 0
+"""``status`` of :class:`TauAhead`: tau was estimated."""
+TAU_NO_FOE = 1
+"""``status``: no focus of expansion (the field is no translation, e.g. turning, or it has too
+few vectors to fix one); tau is NaN."""
+TAU_FEW_VECTORS = 2
+"""``status``: fewer than ``min_vectors`` trustworthy vectors around the FOE (a plain surface
+ahead, the FOE near or beyond the image border, or most vectors rejected as outliers); tau is
+NaN."""
 
 # Gauss-Newton steps at the coarsest pyramid level, in multiples of ``iterations``.
 _COARSEST_STEPS = 3
@@ -501,6 +525,163 @@ def time_to_contact(points: ArrayLike, flows: ArrayLike, foe: tuple[float, float
     if rate == 0.0:
         return math.inf
     return frame_period / rate
+
+
+class TauAhead(NamedTuple):
+    """What :func:`time_to_contact_ahead` found.
+
+    ``tau`` [s]: the time to contact of the surface ahead at the instant of the newer frame
+    (positive approaching, negative receding, +inf with no expansion at all); ``sigma`` [s] its
+    standard error (the vectors' scatter and the assumed common flow error; to first order
+    ``rate_sigma / rate**2``, so
+    only meaningful while it is well below ``|tau|``); ``rate`` [1/s] = 1 / tau, the expansion
+    rate, and ``rate_sigma`` [1/s] its standard error (the better behaved of the two when the
+    expansion is barely measurable: tau is then huge and of either sign, the rate near zero);
+    ``vectors``: how many vectors the robust fit kept; ``status``: :data:`TAU_OK`, else
+    :data:`TAU_NO_FOE` or :data:`TAU_FEW_VECTORS`, and every float NaN."""
+
+    tau: float
+    sigma: float
+    rate: float
+    rate_sigma: float
+    vectors: int
+    status: int
+
+
+def _no_tau(status: int, vectors: int = 0) -> TauAhead:
+    return TauAhead(math.nan, math.nan, math.nan, math.nan, vectors, status)
+
+
+def flow_near(prev: ArrayLike, next: ArrayLike, centre: tuple[float, float], radius: float,
+              window: int = 15, *, stride: int = 1, levels: int = 3, **kwargs: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`lucas_kanade` flow of the region within ``radius`` [px] of ``centre`` (x, y) [px]
+    only, e.g. around the focus of expansion against a reference frame several frames back.
+
+    The flow is computed on a crop of both images (the disc plus a margin of ``window`` px, cut
+    at multiples of ``stride`` so that its grid points are those of :func:`flow_grid` for the
+    whole image); ``window``, ``stride``, ``levels`` and ``kwargs`` as for
+    :func:`lucas_kanade`. Returns (points, flows) as :func:`flow_vectors` does for the
+    full-flow (:data:`FLOW_FULL`) grid points within ``radius`` of ``centre``: (N, 2) float64
+    (x, y) [px] in the whole image and [px per ``prev``-to-``next`` interval]. Empty when the
+    disc misses the image or ``centre`` is not finite.
+    """
+    a, b = np.asarray(prev), np.asarray(next)
+    if a.shape != b.shape:
+        raise ValueError(f"images differ in shape: {a.shape} and {b.shape}")
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    empty = np.zeros((0, 2)), np.zeros((0, 2))
+    cx, cy = (float(v) for v in centre)
+    if not (math.isfinite(cx) and math.isfinite(cy) and radius > 0.0):
+        return empty
+    rows, cols = a.shape[:2]
+    reach = radius + window
+
+    def span(c: float, size: int) -> tuple[int, int]:
+        lo = max(0, int(math.floor((c - reach) / stride)) * stride)
+        hi = min(size, int(math.ceil((c + reach) / stride)) * stride)
+        return lo, hi
+
+    (x0, x1), (y0, y1) = span(cx, cols), span(cy, rows)
+    if x1 - x0 < window or y1 - y0 < window:
+        return empty
+    vx, vy, valid = lucas_kanade(a[y0:y1, x0:x1], b[y0:y1, x0:x1], window, stride=stride,
+                                 levels=levels, **kwargs)
+    points, flows = flow_vectors(vx, vy, valid, stride)
+    points += (x0, y0)
+    near = np.hypot(points[:, 0] - cx, points[:, 1] - cy) <= radius
+    return points[near], flows[near]
+
+
+def time_to_contact_ahead(points: ArrayLike, flows: ArrayLike, foe: tuple[float, float],
+                          baseline_s: float, radius: float, *, min_vectors: int = 20,
+                          min_distance: float = 0.0, iterations: int = 8,
+                          correlation: float = 1.0, flow_error_px: float = 0.0) -> TauAhead:
+    """Time to contact [s] of the surface ahead, the one the camera heads for (around the FOE).
+
+    Each vector f_i at p_i, r_i = p_i - F from the FOE F, gives its own point's tau_i = |r_i| /
+    (f_i . r_i / |r_i|) baselines (Z_i / V_z, equation 8.10): the whole field mixes every
+    surface in view, and in a room the floor and the side walls are much nearer than the wall
+    ahead. Here only the vectors within ``radius`` [px] of F (and at least ``min_distance``
+    from it) count, the flow they see modelled as one expansion f_i = k r_i; k minimises the
+    Tukey-biweight sum of the 2-D residuals |f_i - k r_i| (iteratively reweighted from the
+    median of the per-vector rates f_i . r_i / |r_i|^2, the scale from the residuals' median),
+    so vectors of a nearer surface inside the disc (the floor below a far wall) and
+    mismatches, radial or sideways, drop out. The least-squares form weights each vector by
+    |r_i|^2, the inverse variance of its own rate for a flow error of constant size. Over a
+    disc centred on F and evenly covered with vectors, the linear variation of 1 / Z across a
+    slanted plane averages out to first order, so k is the rate of the point at F.
+
+    Baseline: ``points`` are grid points in the older frame and ``flows`` their displacements
+    to the newer one, ``baseline_s`` [s] apart (one frame, or several: the flow near the FOE
+    is small, |r| / tau per frame, and a longer baseline measures it with the same absolute
+    error). For a constant velocity V_z a point at depth Z in the older frame moves to
+    p' - F = (p - F) Z / Z', Z' = Z - V_z baseline_s, so f . r / |r|^2 = V_z baseline_s / Z':
+    tau = baseline_s / k is the time to contact at the instant of the newer frame, with no
+    further correction for the approach during the baseline (taking |r| in the newer frame
+    instead would give it at the older one). Under an acceleration a along the heading the
+    baseline sees the mean speed, Z' / V_mean: relative error about a baseline_s / (2 V), i.e.
+    -baseline_s / (4 tau) braking at the constant deceleration of tau-dot = -1/2 (-1 % for a
+    0.2 s baseline at tau = 5 s).
+
+    Uncertainty: the sandwich (heteroscedasticity-robust) standard error of the weighted
+    least-squares k at the final weights, times ``correlation`` (the square root of the number
+    of vectors that share one independent error: overlapping windows on a grid finer than the
+    window make neighbouring errors alike; the flow worker passes window / stride), and in
+    quadrature a radial flow error of ``flow_error_px`` [px] common to all the vectors (a bias
+    the scatter cannot show: Lucas-Kanade's flow is ~0.025 px long at 0.2 px in the rendered
+    room, which makes a one-frame tau of a far wall 10-15 % short; the bias fades to nothing
+    beyond ~1 px of flow, so a baseline giving that much at the disc's edge is both accurate
+    and honest), divided by the RMS |r| of the kept vectors.
+
+    ``points``, ``flows``: (N, 2) [px], [px per baseline] (NaN rows ignored); ``foe`` (x, y)
+    [px]; ``baseline_s`` > 0 [s]; ``radius`` [px]. Returns a :class:`TauAhead`: status
+    :data:`TAU_NO_FOE` when ``foe`` is not finite, :data:`TAU_FEW_VECTORS` when fewer than
+    ``min_vectors`` vectors lie in the disc or keep a weight.
+    """
+    if not baseline_s > 0.0:
+        raise ValueError(f"baseline must be > 0 s, got {baseline_s}")
+    if not radius > 0.0:
+        raise ValueError(f"radius must be > 0 px, got {radius}")
+    centre = np.asarray(foe, np.float64).reshape(2)
+    if not np.isfinite(centre).all():
+        return _no_tau(TAU_NO_FOE)
+    p, f = _as_vectors(points, flows)
+    d = p - centre
+    dist2 = np.einsum("ij,ij->i", d, d)
+    keep = (dist2 <= radius * radius) & (dist2 >= min_distance * min_distance) & (dist2 > 0.0)
+    need = max(int(min_vectors), 2)
+    if np.count_nonzero(keep) < need:
+        return _no_tau(TAU_FEW_VECTORS, int(np.count_nonzero(keep)))
+    d, dist2, f = d[keep], dist2[keep], f[keep]
+    radial = np.einsum("ij,ij->i", f, d)                 # f . r  [px^2 per baseline]
+    rate = float(np.median(radial / dist2))
+    flow_size = float(np.sqrt(np.mean(np.einsum("ij,ij->i", f, f))))
+    w = np.ones(len(d))
+    for _ in range(iterations):
+        e = f - rate * d
+        size = np.hypot(e[:, 0], e[:, 1])
+        # |e| of an isotropic 2-D normal error of sigma per axis has median 1.1774 sigma; the
+        # floor keeps exact (noise-free) fields from dividing by zero.
+        scale = max(float(np.median(size)) / 1.1774, 1e-9 * flow_size, 1e-300)
+        u = size / (_TUKEY * scale)
+        w = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+        if np.count_nonzero(w) < need:
+            return _no_tau(TAU_FEW_VECTORS, int(np.count_nonzero(w)))
+        rate = float(np.sum(w * radial) / np.sum(w * dist2))
+    used = w > 0.0
+    e_r = radial - rate * dist2                          # |r| times the radial residual
+    info = float(np.sum(w * dist2))
+    rate_var = float(np.sum(w * w * e_r * e_r)) / (info * info)
+    n = int(np.count_nonzero(used))
+    rate_var *= n / max(n - 1, 1) * max(correlation, 1.0) ** 2    # one parameter fitted
+    rate_var += flow_error_px**2 * float(np.sum(w)) / info         # / mean |r|^2 (weighted)
+    rate_sigma = math.sqrt(rate_var) / baseline_s
+    rate_s = rate / baseline_s
+    tau = math.inf if rate_s == 0.0 else 1.0 / rate_s
+    sigma = math.inf if rate_s == 0.0 else rate_sigma / (rate_s * rate_s)
+    return TauAhead(tau, sigma, rate_s, rate_sigma, n, TAU_OK)
 
 
 def motion_field(points: ArrayLike, depth: ArrayLike, camera_matrix: ArrayLike,

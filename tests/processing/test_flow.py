@@ -4,7 +4,8 @@ Synthetic images: a band-limited random texture shifted by an exact (Fourier) su
 a straight edge (the aperture problem) and a corner. Rendered scenes: ``sims.video.camera``
 frames of a textured wall (192 x 144 square sites, 6 mm lens, fx = fy = 180 px, 1 m above the
 floor, 50 dB noise, 8-bit), with the truth from the motion field of every pixel's wall point for
-the known camera motion (:func:`processing.flow.motion_field`).
+the known camera motion (:func:`processing.flow.motion_field`); and the built-in room as the
+flow worker sees it (768 x 576, shrunk to 384 x 288), the truth the range along the heading.
 """
 
 from __future__ import annotations
@@ -19,16 +20,22 @@ from processing.flow import (
     FLOW_FULL,
     FLOW_NONE,
     FLOW_NORMAL,
+    TAU_FEW_VECTORS,
+    TAU_NO_FOE,
+    TAU_OK,
     flow_grid,
+    flow_near,
     flow_vectors,
     focus_of_expansion,
     lucas_kanade,
     motion_field,
     time_to_contact,
+    time_to_contact_ahead,
 )
+from processing.workers.camera_inputs import downscale
 from sims.video.camera import CameraModel, Lens, SensorGeometry
-from sims.video.scene import Appearance, Material
-from sims.world import Pose2D, ScriptedPath, World
+from sims.video.scene import Appearance, Material, default_appearance
+from sims.world import DEFAULT_LOOP, Pose2D, ScriptedPath, World, default_world
 
 FRAME_S = 0.04
 
@@ -306,6 +313,11 @@ def test_flow_towards_a_wall_with_foe_and_time_to_contact() -> None:
     tau = time_to_contact(points, flows, (x, y), FRAME_S)
     true_tau = (1.5 - 0.5 * (1.0 + FRAME_S)) / 0.5
     assert tau == pytest.approx(true_tau, rel=0.02)
+    # one surface: the disc around the FOE agrees with the whole field
+    ahead = time_to_contact_ahead(points, flows, (x, y), FRAME_S, 40.0)
+    assert ahead.status == TAU_OK and ahead.vectors > 200
+    assert ahead.tau == pytest.approx(true_tau, rel=0.02)
+    assert ahead.sigma < 0.02 * true_tau
 
 
 def test_foe_and_time_to_contact_with_the_camera_yawed_off_the_heading() -> None:
@@ -322,6 +334,8 @@ def test_foe_and_time_to_contact_with_the_camera_yawed_off_the_heading() -> None
     assert math.hypot(x - u[0], y - v[0]) < 2.0
     tau = time_to_contact(points, flows, (x, y), FRAME_S)
     assert tau == pytest.approx((1.5 - pose.x) / 0.5, rel=0.03)
+    ahead = time_to_contact_ahead(points, flows, (x, y), FRAME_S, 40.0)
+    assert ahead.tau == pytest.approx((1.5 - pose.x) / 0.5, rel=0.03)
 
 
 def test_flow_of_a_camera_turning_about_its_vertical_axis() -> None:
@@ -332,3 +346,156 @@ def test_flow_of_a_camera_turning_about_its_vertical_axis() -> None:
     assert np.median(np.hypot(*truth.T)) > 4.0
     assert err.mean() < 0.08
     assert np.median(err) < 0.05
+
+
+# -- time to contact of the surface ahead -------------------------------------------------
+
+def wall_and_floor(foe: tuple[float, float], rate: float, junction_px: float, n: int = 1500,
+                   seed: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """An expanding field of a far wall (``rate`` per frame) above a floor that meets it
+    ``junction_px`` below the FOE: below that the floor's rate grows linearly with the height
+    below the FOE (1 / Z of a floor point), as a level camera driving at the wall sees it."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([0, 0], [384, 288], (n, 2))
+    d = points - np.asarray(foe)
+    k = np.where(d[:, 1] > junction_px, rate * d[:, 1] / junction_px, rate)
+    return points, k[:, None] * d
+
+
+def test_time_to_contact_ahead_ignores_the_nearer_floor() -> None:
+    """A wall 2 s ahead (rate 0.02 per frame) above a floor meeting it 25 px below the FOE: the
+    whole-field fit is pulled far short by the floor, the disc around the FOE gives the wall's
+    tau exactly (the floor inside it rejected), and with 0.01 px of noise within 1 % and its
+    standard error within a factor 2 of the scatter over 40 noisy fields."""
+    foe = (190.0, 140.0)
+    points, flows = wall_and_floor(foe, 0.02, 25.0)
+    assert time_to_contact(points, flows, foe, FRAME_S) < 1.0
+    exact = time_to_contact_ahead(points, flows, foe, FRAME_S, 60.0)
+    assert exact.status == TAU_OK
+    assert exact.tau == pytest.approx(2.0, rel=1e-9)
+    inside = np.hypot(*(points - foe).T) <= 60.0
+    assert 0 < exact.vectors < np.count_nonzero(inside)         # floor vectors dropped
+    rng = np.random.default_rng(7)
+    taus, sigmas = [], []
+    for _ in range(40):
+        noisy = flows + 0.01 * rng.standard_normal(flows.shape)
+        est = time_to_contact_ahead(points, noisy, foe, FRAME_S, 60.0)
+        taus.append(est.tau)
+        sigmas.append(est.sigma)
+        assert est.rate == pytest.approx(1.0 / est.tau)
+    assert np.all(np.abs(np.array(taus) / 2.0 - 1.0) < 0.01)
+    assert 0.5 < np.median(sigmas) / np.std(taus) < 2.0
+
+
+def test_time_to_contact_ahead_over_a_longer_baseline() -> None:
+    """k frames of constant approach: points at p in the older frame move to F + (p - F) Z / Z'
+    with Z' = Z - k V dt; tau = baseline / rate is that of the newer frame, whatever k."""
+    foe = (100.0, 80.0)
+    rng = np.random.default_rng(8)
+    points = rng.uniform([40, 20], [160, 140], (300, 2))
+    z, speed = 3.0, 0.3
+    for k in (1, 4, 12):
+        z_new = z - k * speed * FRAME_S
+        flows = (points - foe) * (z / z_new - 1.0)
+        est = time_to_contact_ahead(points, flows, foe, k * FRAME_S, 60.0)
+        assert est.tau == pytest.approx(z_new / speed, rel=1e-9)
+        # receding, the same baseline: negative
+        back = time_to_contact_ahead(points, (points - foe) * (z / (z + k * speed * FRAME_S)
+                                                              - 1.0), foe, k * FRAME_S, 60.0)
+        assert back.tau == pytest.approx(-(z + k * speed * FRAME_S) / speed, rel=1e-9)
+
+
+def test_time_to_contact_ahead_reports_why_it_has_none() -> None:
+    """NaN with a status: no FOE, too few vectors in the disc (the FOE in a corner of a sparse
+    field); no expansion at all is +inf."""
+    foe = (150.0, 100.0)
+    points, flows = expansion(foe, 0.02)
+    assert time_to_contact_ahead(points, flows, foe, FRAME_S, 60.0).status == TAU_OK
+    none = time_to_contact_ahead(points, flows, (math.nan, 100.0), FRAME_S, 60.0)
+    assert none.status == TAU_NO_FOE and math.isnan(none.tau) and math.isnan(none.sigma)
+    few = time_to_contact_ahead(points, flows, (0.0, 0.0), FRAME_S, 20.0, min_vectors=20)
+    assert few.status == TAU_FEW_VECTORS and math.isnan(few.tau) and few.vectors < 20
+    still = time_to_contact_ahead(points, 0 * flows, foe, FRAME_S, 60.0)
+    assert still.status == TAU_OK and still.tau == math.inf
+    with pytest.raises(ValueError):
+        time_to_contact_ahead(points, flows, foe, 0.0, 60.0)
+    with pytest.raises(ValueError):
+        time_to_contact_ahead(points, flows, foe, FRAME_S, 0.0)
+
+
+def test_flow_near_is_the_grid_flow_of_the_disc() -> None:
+    """The crop's grid points are the whole image's, and away from its border the crop's flow
+    equals the whole image's within 0.01 px."""
+    prev, nxt = shifted_texture(128, 1.3, -0.8, noise=0.002)
+    vx, vy, valid = lucas_kanade(prev, nxt, 11, stride=4, levels=2)
+    points, flows = flow_vectors(vx, vy, valid, 4)
+    centre = (61.3, 70.8)
+    near_p, near_f = flow_near(prev, nxt, centre, 30.0, 11, stride=4, levels=2)
+    inside = np.hypot(*(points - centre).T) <= 30.0
+    assert len(near_p) == np.count_nonzero(inside) > 100
+    assert np.array_equal(near_p, points[inside])
+    assert np.max(np.abs(near_f - flows[inside])) < 0.01
+    empty = flow_near(prev, nxt, (500.0, 500.0), 30.0, 11, stride=4)
+    assert empty[0].shape == (0, 2) and empty[1].shape == (0, 2)
+    assert len(flow_near(prev, nxt, (math.nan, 3.0), 30.0, 11, stride=4)[0]) == 0
+
+
+# The built-in room through the flow worker's eyes: camera_left of the built-in robot (0.35 m
+# above the floor, 0.15 m ahead of and 0.06 m left of the robot's centre, 6 mm lens, 768 x 576
+# square sites), driving the first leg of the default loop, (1, 1) to (5, 1.1), at 0.3 m/s
+# towards the far wall x = 6, side walls 1.1 and 2.9 m away, the floor in the lower half.
+ROOM_SENSOR = SensorGeometry(768, 576, 6.3917, 4.8)
+ROOM_CAMERA = CameraModel(sensor=ROOM_SENSOR, lens=Lens(6.0), height_m=0.35,
+                          mount=Pose2D(0.15, 0.06, 0.0))
+ROOM_SPEED = 0.3
+
+
+@pytest.fixture(scope="module")
+def room():
+    world = World(default_world().segments,
+                  path=ScriptedPath(DEFAULT_LOOP, speed_m_s=ROOM_SPEED, yaw_rate_rad_s=0.3))
+    return world, default_appearance(world)
+
+
+def room_frame(world: World, look: Appearance, t: float, rng: np.random.Generator
+               ) -> np.ndarray:
+    """The worker's input at time ``t``: the rendered frame, 50 dB noise, 8 bits, shrunk 2x."""
+    g = cv2.cvtColor(ROOM_CAMERA.render(world, look, t), cv2.COLOR_RGB2GRAY)
+    g += np.float32(10 ** (-50 / 20)) * rng.standard_normal(g.shape, np.float32)
+    return downscale(np.clip(np.rint(g * 255.0), 0, 255).astype(np.uint8), 2)
+
+
+def room_truth(world: World, t: float) -> float:
+    """Time to contact [s] of the wall ahead: the range along the heading over the speed."""
+    pose = world.sensor_pose(ROOM_CAMERA.mount, t)
+    return float(world.raycast(pose, np.zeros(1), math.inf)[0]) / ROOM_SPEED
+
+
+@pytest.mark.parametrize(("t", "field_short"), [(1.5, 0.5), (6.0, 0.7), (10.5, 0.97)])
+def test_time_to_contact_of_the_wall_ahead_in_the_room(room, t: float, field_short: float
+                                                      ) -> None:
+    """Driving at the far wall with the side walls and the floor in view (true tau 14.7, 10.2
+    and 5.7 s): the whole-field fit is short (39, 60 and 92 % of the truth: the near floor,
+    whose share falls as the wall nears); the disc of 60 px around the FOE gives within 2 % of
+    the truth over a 12-frame baseline (flow about 2 px at the disc's edge), with a standard
+    error below 1.5 %. One frame's flow there is about 0.2 px, and Lucas-Kanade's small-flow
+    bias makes a one-frame tau short (79-97 %)."""
+    world, look = room
+    rng = np.random.default_rng(9)
+    k = 12
+    older, prev, now = (room_frame(world, look, t - j * FRAME_S, rng) for j in (k, 1, 0))
+    truth = room_truth(world, t)
+    vx, vy, valid = lucas_kanade(prev, now, 15, stride=8, levels=3)
+    points, flows = flow_vectors(vx, vy, valid, 8)
+    fx, fy, _ = focus_of_expansion(points, flows)
+    assert math.hypot(fx - 191.5, fy - 143.5) < 3.0          # heading = optical axis
+    assert time_to_contact(points, flows, (fx, fy), FRAME_S) < field_short * truth
+    one = time_to_contact_ahead(points, flows, (fx, fy), FRAME_S, 60.0)
+    assert one.status == TAU_OK
+    assert 0.7 * truth < one.tau < 1.02 * truth
+    near_p, near_f = flow_near(older, now, (fx, fy), 60.0, 15, stride=8, levels=3)
+    ahead = time_to_contact_ahead(near_p, near_f, (fx, fy), k * FRAME_S, 60.0,
+                                  correlation=15 / 8)
+    assert ahead.status == TAU_OK and ahead.vectors > 100
+    assert ahead.tau == pytest.approx(truth, rel=0.02)
+    assert ahead.sigma < 0.015 * truth

@@ -8,6 +8,7 @@ import contextlib
 import math
 import threading
 
+import cv2
 import numpy as np
 import pytest
 
@@ -17,9 +18,12 @@ from acquisition.config import parse
 from acquisition.daemon import Daemon
 from drivers.video import source as v
 from processing import images
+from processing.flow import TAU_NO_FOE, TAU_OK
 from processing.registry import worker_class
+from sims.video.camera import CameraModel, Lens, SensorGeometry
 from sims.video.grabber_twin import CameraProducer, CameraSpec
-from sims.world import Pose2D, default_world
+from sims.video.scene import default_appearance
+from sims.world import DEFAULT_LOOP, Pose2D, ScriptedPath, World, default_world
 from tests.acquisition.conftest import Collector
 from tests.conftest import free_port, wait_for
 
@@ -81,9 +85,11 @@ def test_stereo_flow_and_undistort_on_the_moving_robot(stereo_robot):
             ideal = Collector(client, f"{base}/undistort/camera_left/image", messages.IMAGE)
             infos = Collector(client, f"{base}/undistort/camera_left/camera_info",
                               messages.CAMERA_INFO)
-            wait_for(lambda: len(depths.snapshot()) >= 3 and len(flows.snapshot()) >= 5
-                     and len(ideal.snapshot()) >= 2 and len(infos.snapshot()) >= 1, 60,
-                     "depth, flow and undistorted images")
+            # the time to contact ahead needs a baseline of several frames (~0.5 s here)
+            wait_for(lambda: len(depths.snapshot()) >= 3 and len(ideal.snapshot()) >= 2
+                     and len(infos.snapshot()) >= 1
+                     and sum(f.ahead_baseline_s >= 0.3 for f in flows.snapshot()) >= 3, 60,
+                     "depth, flow over a long baseline and undistorted images")
         finally:
             client.close()
     # depth straight ahead agrees with the world (the central patch, robust median)
@@ -100,13 +106,21 @@ def test_stereo_flow_and_undistort_on_the_moving_robot(stereo_robot):
     # flow: vectors on the grid, and while driving straight a finite time to contact
     flow = flows.snapshot()
     assert all(len(f.x) == len(f.vx) == len(f.valid) for f in flow)
-    # driving straight at 0.3 m/s: tau against the range ahead / speed. KNOWN GAP: tau comes
-    # out ~2.5x short (6 s for 14 s; the nearer side walls and floor bias the whole-field fit,
-    # README); bounded here, not solved
-    taus = [(f.time_to_contact, true_range_ahead(daemon, messages.stamp_ns(f.header)) / 0.3)
-            for f in flow if math.isfinite(f.time_to_contact) and f.time_to_contact > 0]
-    assert taus
-    assert all(truth / 4 < tau < truth * 1.5 for tau, truth in taus)
+    # driving straight at 0.3 m/s: the surface ahead's tau against the range ahead / speed
+    # (~14.5 s). Within 8 % over a baseline of 0.3 s or more (~2 % seen), 30 % short at worst
+    # while the baseline builds up (one frame's flow near the FOE is ~0.2 px: Lucas-Kanade's
+    # small-flow bias); the whole field's fit is the floor's, well under half of it
+    ok = [f for f in flow if f.time_to_contact_status == TAU_OK]
+    assert ok and all(math.isfinite(f.time_to_contact) and f.time_to_contact > 0 for f in ok)
+    taus = [(f, true_range_ahead(daemon, messages.stamp_ns(f.header)) / 0.3) for f in ok]
+    assert all(0.7 * truth < f.time_to_contact < 1.08 * truth for f, truth in taus)
+    long = [(f, truth) for f, truth in taus if f.ahead_baseline_s >= 0.3]
+    assert len(long) >= 3
+    assert all(abs(f.time_to_contact / truth - 1) < 0.08 for f, truth in long)
+    assert all(0 < f.time_to_contact_sigma < 0.05 * f.time_to_contact for f, _ in long)
+    assert all(f.ahead_vectors >= 20 for f, _ in long)
+    assert all(f.time_to_contact_field < 0.6 * truth for f, truth in taus
+               if math.isfinite(f.time_to_contact_field))
     # undistortion: the same size, and no distortion left in the published calibration
     assert (ideal.snapshot()[-1].width, ideal.snapshot()[-1].height) == (768, 576)
     assert list(infos.snapshot()[-1].d) == [0.0] * 5
@@ -151,10 +165,6 @@ def test_intruder_worker_alarms_on_people_not_on_mice_or_the_lights():
 def test_landmarks_worker_finds_a_poster_at_several_distances():
     """The red poster (0.4 x 0.5 m) straight ahead at 1.5, 2.5 and 3.5 m: 192, 115 and 82 px
     wide; each distance matches a different one of the worker's windows."""
-    import cv2
-
-    from sims.world import World
-
     static = World(default_world().segments)      # the robot stands still at the origin
     cfg = parse({"worker": [{"name": "landmarks", "kind": "landmarks"}]}, "inline")
     worker = worker_class("landmarks")(cfg, cfg.workers[0])
@@ -175,3 +185,69 @@ def test_landmarks_worker_finds_a_poster_at_several_distances():
         # the poster's centre is on the optical axis, at the camera's height
         assert (found["red"].x, found["red"].y) == pytest.approx((359.5 + 0.5, 287.5), abs=4)
         assert not {"green", "blue"} & {n for n, d in found.items() if d.score > 0.5}
+
+
+def test_flow_worker_gives_the_time_to_contact_of_the_wall_ahead():
+    """The flow worker fed rendered frames of the built-in room (camera_left: 0.35 m high,
+    6 mm lens, 768 x 576, 50 dB noise; the robot on the first leg of the default loop at
+    0.3 m/s, the far wall ~14.5 s ahead, side walls and floor in view). The baseline grows a
+    frame at a time to ~0.5 s (the disc's edge then moves ~2 px), and from 0.3 s on the
+    published tau is within 3 % of the truth, its standard error below 2 %; the whole field's
+    tau is under half of it. A frame pair with the camera turned 2 deg is no translation:
+    FOE and taus NaN, status TAU_NO_FOE, and the next straight pair starts a new baseline of
+    one frame. Every field survives CDR."""
+    world = World(default_world().segments,
+                  path=ScriptedPath(DEFAULT_LOOP, speed_m_s=0.3, yaw_rate_rad_s=0.3))
+    look = default_appearance(world)
+    sensor, lens = SensorGeometry(768, 576, 6.3917, 4.8), Lens(6.0)
+    straight = CameraModel(sensor=sensor, lens=lens, height_m=0.35,
+                           mount=Pose2D(0.15, 0.06, 0.0))
+    turned = CameraModel(sensor=sensor, lens=lens, height_m=0.35,
+                         mount=Pose2D(0.15, 0.06, math.radians(2.0)))
+    cfg = parse({"worker": [{"name": "flow", "kind": "flow"}]}, "inline")
+    worker = worker_class("flow")(cfg, cfg.workers[0])
+    out = []
+    worker.publish = lambda stream, msgtype, message, stamp: out.append(message)
+    rng = np.random.default_rng(3)
+
+    def feed(camera, t):
+        grey = cv2.cvtColor(camera.render(world, look, t), cv2.COLOR_RGB2GRAY)
+        grey += np.float32(10 ** (-50 / 20)) * rng.standard_normal(grey.shape, np.float32)
+        frame = np.clip(np.rint(grey * 255.0), 0, 255).astype(np.uint8)
+        stamp = int(round(t * 1e9))
+        worker.handle("p/framegrabber/camera_left/image", messages.IMAGE,
+                      images.message(frame, "mono8", stamp, "cam"), stamp)
+
+    times = [1.0 + 0.04 * i for i in range(21)]
+    for t in times:
+        feed(straight, t)
+    for t in (times[-1] + 0.04, times[-1] + 0.08):
+        feed(turned, t)
+    assert len(out) == 22
+    run = out[:20]
+    truths = [float(world.raycast(world.sensor_pose(straight.mount, t), [0.0], 20.0)[0]) / 0.3
+              for t in times[1:]]
+    baselines = np.array([f.ahead_baseline_s for f in run])
+    assert baselines[0] == pytest.approx(0.04)
+    assert np.all(np.diff(baselines) > -0.041)          # one frame shorter at most
+    assert 0.4 <= baselines.max() <= 0.64
+    assert all(f.time_to_contact_status == TAU_OK for f in run)
+    for f, truth in zip(run, truths, strict=True):
+        assert 0.7 * truth < f.time_to_contact < 1.03 * truth
+        assert f.time_to_contact_field < 0.5 * truth
+        if f.ahead_baseline_s >= 0.3:
+            assert f.time_to_contact == pytest.approx(truth, rel=0.03)
+            assert 0 < f.time_to_contact_sigma < 0.02 * truth
+            assert f.ahead_vectors > 100
+    turn, after = out[20], out[21]
+    assert turn.time_to_contact_status == TAU_NO_FOE
+    assert all(math.isnan(v) for v in (turn.foe_x, turn.time_to_contact,
+                                       turn.time_to_contact_sigma, turn.time_to_contact_field,
+                                       turn.ahead_baseline_s))
+    assert after.time_to_contact_status == TAU_OK
+    assert after.ahead_baseline_s == pytest.approx(0.04)
+    back = messages.deserialize(messages.serialize(run[-1], messages.OPTIC_FLOW),
+                                messages.OPTIC_FLOW)
+    for name in ("time_to_contact", "time_to_contact_sigma", "time_to_contact_status",
+                 "ahead_vectors", "ahead_baseline_s", "time_to_contact_field", "vectors_used"):
+        assert getattr(back, name) == getattr(run[-1], name)
