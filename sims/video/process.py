@@ -7,6 +7,11 @@ fork of a process with bus threads), at a lower priority (``nice``) so the simul
 hardware yields to the software under test when the CPU is short. The world and the
 simulation clock's epoch go to the child, which builds the same
 :class:`~sims.video.grabber_twin.GrabberTwin`; fault commands are forwarded through a pipe.
+
+A camera that fails to start (its socket path taken, a bad spec) says why through a second
+pipe: the daemon logs the error and keeps it in :attr:`CameraProcess.error`, so the device
+that cannot open the camera is not left retrying with nothing but "not found" to go on. A
+camera process that dies later is reported the same way.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import threading
+import traceback
 from typing import Any
 
 from sims.serial_twin import SimClock
@@ -26,13 +33,20 @@ log = logging.getLogger(__name__)
 
 
 def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: int,
-           seed: int, nice: int, commands: Any) -> None:
+           seed: int, nice: int, commands: Any, status: Any) -> None:
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
     parent = os.getppid()
-    twin = GrabberTwin(name, path, spec, world, SimClock(start_mono_ns), seed=seed)
-    twin.start()
+    try:
+        twin = GrabberTwin(name, path, spec, world, SimClock(start_mono_ns), seed=seed)
+        twin.start()
+    except Exception as exc:  # noqa: BLE001 - reported to the daemon, then the child ends
+        with contextlib.suppress(OSError):
+            status.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+        return
+    with contextlib.suppress(OSError):
+        status.send(("ready", ""))
     try:
         while os.getppid() == parent:         # the daemon was killed: do not outlive it
             if not commands.poll(1.0):
@@ -66,22 +80,55 @@ class CameraProcess:
         ctx = multiprocessing.get_context("spawn")
         self.name = name
         self.path = path
-        # a pipe, not a Queue: no semaphores for the resource tracker to hold
+        # pipes, not Queues: no semaphores for the resource tracker to hold
         reader, self._commands = ctx.Pipe(duplex=False)
+        self._status, status_writer = ctx.Pipe(duplex=False)
         self._process = ctx.Process(
             target=_serve, name=f"twin-{name}", daemon=True,
-            args=(name, path, spec, world, clock.start_mono_ns, seed, nice, reader))
+            args=(name, path, spec, world, clock.start_mono_ns, seed, nice, reader,
+                  status_writer))
         self._reader = reader
+        self._status_writer = status_writer
+        self.error = ""                   # why the camera failed to start, or died
+        self.ready = threading.Event()    # set once it has started, or failed
+        self._closing = False
+        self._watcher: threading.Thread | None = None
 
     def start(self) -> None:
         self._process.start()
-        self._reader.close()          # the child's end
+        self._reader.close()          # the child's ends
+        self._status_writer.close()
         CameraProcess._open += 1
+        self._watcher = threading.Thread(target=self._watch, name=f"twin-{self.name}-watch",
+                                         daemon=True)
+        self._watcher.start()
+
+    def _watch(self) -> None:
+        """Wait for the child's start-up report, then for its end; log a failure."""
+        try:
+            state, text = self._status.recv()
+        except (EOFError, OSError):
+            state, text = "error", ""
+        if state == "ready":
+            self.ready.set()
+            with contextlib.suppress(EOFError, OSError):
+                self._status.recv()           # EOF when the child ends
+            if self._closing:
+                return
+            state, text = "error", ""
+        if self._closing:
+            return
+        self.error = text.split("\n", 1)[0] or "camera process ended"
+        log.error("camera twin %s (%s) failed: %s", self.name, self.path, text or self.error)
+        self.ready.set()
 
     def close(self) -> None:
+        self._closing = True
         if self._process.pid is None:       # never started
             self._commands.close()
             self._reader.close()
+            self._status.close()
+            self._status_writer.close()
             return
         with contextlib.suppress(ValueError, OSError):
             self._commands.send(("stop", ()))
@@ -90,6 +137,9 @@ class CameraProcess:
             self._process.terminate()
             self._process.join(STOP_TIMEOUT_S)
         self._commands.close()
+        if self._watcher is not None:
+            self._watcher.join(STOP_TIMEOUT_S)
+        self._status.close()
         self._process.close()
         CameraProcess._open -= 1
         if CameraProcess._open == 0:
