@@ -13,6 +13,13 @@ on the floor plan). Per bearings message:
 * the Kalman filter predicts from the odometry increments since the last fix and corrects
   with the fix: ``pose`` (PoseWithCovarianceStamped, frame ``map``).
 
+The bearings are measured from the camera's optical centre, CCW from its axis; with the
+camera at ``camera_mount`` on the robot ([x forward, y left, yaw], as a device's ``mount``)
+the construction gives the camera's pose, and the worker turns it into the robot's:
+heading = camera heading - yaw, position = camera position - R(heading) (x, y), the
+covariance carried through the same map's Jacobian. The ``uncertainty`` region stays that
+of the camera's optical centre.
+
 Floor plan (x, z) is published as map (x, y); heading as yaw.
 """
 
@@ -47,6 +54,10 @@ class LocalisationWorker(Worker):
         Key("bearing_error_deg", (float,), 0.5, "bearing error bound for the uncertainty region"),
         Key("initial", (list,), [0.0, 0.0, 0.0], "initial pose [x m, z m, theta deg]",
             schema.list_of(float, 3)),
+        Key("camera_mount", (list,), [0.0, 0.0, 0.0],
+            "the camera's place on the robot [x m forward, y m left, yaw deg CCW], as the "
+            "camera device's mount: bearings are from its optical centre",
+            schema.list_of(float, 3)),
     )
 
     def __init__(self, *args: Any) -> None:
@@ -55,6 +66,8 @@ class LocalisationWorker(Worker):
         x, z, theta = self.params["initial"]
         self.filter = ll.PoseKalmanFilter(ll.Pose(x, z, math.radians(theta)),
                                           np.diag([1.0, 1.0, 0.3]))
+        mx, my, yaw = self.params["camera_mount"]
+        self.mount = (float(mx), float(my), math.radians(yaw))
         self._odom: tuple[float, float, float] | None = None
         self.fixes = 0
         self.rejected = 0
@@ -94,21 +107,21 @@ class LocalisationWorker(Worker):
         sigma = message.bearing_sigma if message.bearing_sigma > 0 else None
         if len(seen) == 3:
             self._publish_uncertainty(landmarks, bearings, stamp_ns)
-        estimate = ll.least_squares_pose(landmarks, bearings, self.filter.pose,
+        estimate = ll.least_squares_pose(landmarks, bearings, self.camera_pose(self.filter.pose),
                                          measurement_sigma=sigma or math.radians(0.5))
         if not estimate.converged or not np.all(np.isfinite(estimate.covariance)):
             self.rejected += 1
             return
         self.fixes += 1
-        fix = estimate.pose
+        fix, covariance = self.robot_pose(estimate.pose, estimate.covariance)
         self.publish("fix", messages.POSE_WITH_COVARIANCE, messages.pose_with_covariance(
-            stamp_ns, "map", fix.x, fix.z, fix.theta, estimate.covariance), stamp_ns)
+            stamp_ns, "map", fix.x, fix.z, fix.theta, covariance), stamp_ns)
         if self.fixes == 1:
             # the first fix starts the filter: gating it against an arbitrary initial guess
             # would reject every fix of a robot that did not start where the config says
-            self.filter = ll.PoseKalmanFilter(fix, estimate.covariance + np.eye(3) * 1e-9)
+            self.filter = ll.PoseKalmanFilter(fix, covariance + np.eye(3) * 1e-9)
         else:
-            correction = self.filter.correct(fix, estimate.covariance + np.eye(3) * 1e-9,
+            correction = self.filter.correct(fix, covariance + np.eye(3) * 1e-9,
                                              gate=self.GATE)
             if not correction.accepted:   # a misidentified landmark: don't let it pull
                 self.gated += 1
@@ -116,6 +129,25 @@ class LocalisationWorker(Worker):
         pose = self.filter.pose
         self.publish("pose", messages.POSE_WITH_COVARIANCE, messages.pose_with_covariance(
             stamp_ns, "map", pose.x, pose.z, pose.theta, self.filter.covariance), stamp_ns)
+
+    def camera_pose(self, robot: ll.Pose) -> ll.Pose:
+        """Where the camera is when the robot is at ``robot``."""
+        mx, my, yaw = self.mount
+        c, s = math.cos(robot.theta), math.sin(robot.theta)
+        return ll.Pose(robot.x + mx * c - my * s, robot.z + mx * s + my * c,
+                       math.remainder(robot.theta + yaw, math.tau))
+
+    def robot_pose(self, camera: ll.Pose, covariance: np.ndarray
+                   ) -> tuple[ll.Pose, np.ndarray]:
+        """The robot's pose and its (3, 3) covariance from the camera's."""
+        mx, my, yaw = self.mount
+        theta = math.remainder(camera.theta - yaw, math.tau)
+        c, s = math.cos(theta), math.sin(theta)
+        pose = ll.Pose(camera.x - (mx * c - my * s), camera.z - (mx * s + my * c), theta)
+        jacobian = np.array([[1.0, 0.0, mx * s + my * c],
+                             [0.0, 1.0, -mx * c + my * s],
+                             [0.0, 0.0, 1.0]])
+        return pose, jacobian @ np.asarray(covariance, float) @ jacobian.T
 
     def _publish_uncertainty(self, landmarks: np.ndarray, bearings: np.ndarray,
                              stamp_ns: int) -> None:

@@ -187,7 +187,8 @@ def test_odometry_worker_integrates_joint_states(tmp_path):
         assert odom.pose.covariance[0] > 0
 
 
-def test_landmark_localisation_worker(tmp_path):
+@pytest.mark.parametrize("mount", [[0.0, 0.0, 0.0], [0.15, 0.06, 20.0]])
+def test_landmark_localisation_worker(tmp_path, mount):
     from processing import landmark_localisation as ll
     from processing.workers.localisation import LocalisationWorker
 
@@ -195,10 +196,15 @@ def test_landmark_localisation_worker(tmp_path):
     config = parse({"bus": {"prefix": f"l{free_port()}",
                             "listen": [f"tcp/127.0.0.1:{free_port()}"]},
                     "worker": [{"name": "loc", "kind": "landmark_localisation",
-                                "landmarks": marks, "initial": [0.3, 0.3, 80.0]}]}, "inline")
+                                "landmarks": marks, "initial": [0.3, 0.3, 80.0],
+                                "camera_mount": mount}]}, "inline")
     worker = LocalisationWorker(config, find_worker(config, "loc"))
     rng = np.random.default_rng(3)
     truth = ll.Pose(0.2, 0.5, math.radians(90))
+    # the bearings are the camera's: from its optical centre, off the robot's origin
+    camera = worker.camera_pose(truth)
+    if mount[0]:
+        assert math.hypot(camera.x - truth.x, camera.z - truth.z) > 0.15
     with running(config, worker), open_session(config.bus, as_tool=True, wait_s=20) as session:
         fixes: queue.Queue = queue.Queue()
         regions: queue.Queue = queue.Queue()
@@ -214,7 +220,7 @@ def test_landmark_localisation_worker(tmp_path):
         def send(ids):
             step[0] += 1
             lm = np.array([[x, z] for i, x, z in marks if i in ids])
-            b = ll.bearings_from_pose(truth, lm) + rng.normal(0, math.radians(0.2), len(lm))
+            b = ll.bearings_from_pose(camera, lm) + rng.normal(0, math.radians(0.2), len(lm))
             pub.publish(Bearings(header=messages.header(step[0], "cam"), ids=list(ids),
                                  bearings=b, bearing_sigma=math.radians(0.2)), step[0])
 
@@ -224,8 +230,10 @@ def test_landmark_localisation_worker(tmp_path):
         error = np.array([fix.pose.pose.position.x - truth.x,
                           fix.pose.pose.position.y - truth.z])
         cov = np.asarray(fix.pose.covariance).reshape(6, 6)[:2, :2]
-        assert np.linalg.norm(error) < 0.2
+        assert np.linalg.norm(error) < 0.1
         assert error @ np.linalg.solve(cov, error) < 16    # within 4 sigma of its claim
+        yaw = messages.yaw_from_quaternion(fix.pose.pose.orientation)
+        assert math.remainder(yaw - truth.theta, math.tau) == pytest.approx(0.0, abs=0.02)
         wait_for(lambda: send(["a", "b", "c"]) or not regions.empty(), 10, "a region")
         region = messages.deserialize(regions.get().payload.to_bytes(),
                                       messages.TRIANGULATION_UNCERTAINTY)
