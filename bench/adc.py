@@ -136,6 +136,37 @@ def iio_buffered(tmp: str) -> tuple[float, int]:
             adc.close()
 
 
+def ads7950_buffered(tmp: str, rate: float = 1000.0) -> tuple[float, int]:
+    """Four channels scanned by the ti-ads7950 twin at ``rate``, read with read_scans."""
+    pins = AnalogInputs(seed=1)
+    for pin in range(4):
+        pins.connect(pin, lambda t: 1.234)
+    with FakeIioDevice(f"{tmp}/sys", f"{tmp}/dev", pins, template="ads7950",
+                       trigger="t1k") as fake:
+        adc = IioAdc("ads7950", iio_root=f"{tmp}/sys", dev_dir=f"{tmp}/dev", trigger="t1k")
+        adc.open()
+        try:
+            adc.start_stream(("voltage0", "voltage1", "voltage2", "voltage3"), rate)
+            n, start = 0, time.perf_counter()
+            while time.perf_counter() - start < 3.0:
+                n += len(adc.read_scans(0.1)[0])
+            return n / (time.perf_counter() - start), fake.dropped_scans
+        finally:
+            adc.close()
+
+
+def column_decoder() -> float:
+    """Scans a second read_scans' decoder turns into columns, 10-scan reads (a PSD cycle)."""
+    layout = ScanLayout([*((f"voltage{i}", i, parse_scan_type("le:u12/16>>0"))
+                           for i in range(4)),
+                         ("timestamp", 4, parse_scan_type("le:s64/64>>0"))])
+    decoder = layout.column_decoder()
+    assert decoder is not None
+    scans = b"".join(struct.pack("<4Hq", *(0x1000 * c + i % 4096 for c in range(4)), i)
+                     for i in range(10))
+    return _rate(lambda: decoder.decode(scans), 1.0) * 10
+
+
 def decoder() -> float:
     layout = ScanLayout([("in_voltage0", 0, parse_scan_type("le:s16/16>>0")),
                          ("in_timestamp", 8, parse_scan_type("le:s64/64>>0"))])
@@ -168,20 +199,23 @@ def _emitter(root: str, gpio: int) -> str:
 
 
 BUFFERED = ('iio_device = "ads7950"\nbuffered = true\niio_trigger = "percept-1khz"\n'
-            'emitters_together = true\n'
             'scan_rate_sps = 1000.0\n')
 
 
-def _buffered(text: str) -> str:
-    return text.replace('iio_device = "mcp3008"\n', BUFFERED)
+def _buffered(text: str, together: bool = True) -> str:
+    """The head on an ADS7950's buffer; ``together``: both emitters in one slot (the heads
+    look opposite ways and cannot see each other's spots)."""
+    extra = "emitters_together = true\n" if together else ""
+    return text.replace('iio_device = "mcp3008"\n', BUFFERED + extra)
 
 
 def _daemon_config(path: str, root: str | None, pulsed: bool = True,
-                   buffered: bool = False) -> None:
+                   buffered: bool = False, together: bool = True) -> None:
     lines = [f'[bus]\nprefix = "adcbench"\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n']
     if root is not None:
         where = f'iio_root = "{root}/sys/bus/iio/devices"\niio_dev_dir = "{root}/dev"\n'
-        a, b = (_buffered(PSD_A), _buffered(PSD_B)) if buffered else (PSD_A, PSD_B)
+        a, b = ((_buffered(PSD_A, together), _buffered(PSD_B, together)) if buffered
+                else (PSD_A, PSD_B))
         lines.append(a + where + (_emitter(root, 17) if pulsed else ""))
         lines.append(b + where + (_emitter(root, 18) if pulsed else ""))
     with open(path, "w") as f:
@@ -231,6 +265,8 @@ def daemon_cpu(tmp: str) -> dict:
     try:
         _daemon_config(f"{tmp}/buffered.toml", root, buffered=True)
         buffered_cpu, buffered_snapshot = measure_daemon(f"{tmp}/buffered.toml")
+        _daemon_config(f"{tmp}/in_turn.toml", root, buffered=True, together=False)
+        in_turn_cpu, _ = measure_daemon(f"{tmp}/in_turn.toml")
     finally:
         stop(sim)
     sim, root = _start_sim(tmp, "sim", buffered=False)
@@ -249,6 +285,7 @@ def daemon_cpu(tmp: str) -> dict:
     static_cpu, static_snapshot = measure_daemon(f"{tmp}/static.toml")
     return {"idle": idle_cpu, "busy": busy_cpu, "steady": steady_cpu, "static": static_cpu,
             "buffered": buffered_cpu, "buffered_devices": buffered_snapshot["devices"],
+            "in_turn": in_turn_cpu,
             "devices": snapshot["devices"], "static_devices": static_snapshot["devices"]}
 
 
@@ -271,6 +308,11 @@ def main() -> None:
     rows.append(("IIO buffered capture at 860 SPS", buffered, 860, f"requested ({dropped} "
                  "scans dropped)"))
     rows.append(("IIO scan decoder, 64-scan reads", decoder(), 860, "the chip's 860 SPS"))
+    scans, dropped = ads7950_buffered(f"{tmp}/ads7950")
+    rows.append(("ADS7950 buffer, 4 channels at 1000 scans/s", scans, 1000,
+                 f"requested ({dropped} dropped)"))
+    rows.append(("read_scans column decoder, 10-scan reads", column_decoder(), 1000,
+                 "the PSD capture's 1000 scans/s (target >= 10x)"))
     for label, rate, base, what in rows:
         print(f"{label:<44} {rate:>12,.0f} /s  {rate / base:>8.1f}x {what}")
     r = daemon_cpu(tmp)
@@ -280,7 +322,8 @@ def main() -> None:
     print("\ndaemon CPU, % of one core (the converter twin in another process)")
     print(f"{'daemon with no devices (baseline)':<48} {100 * r['idle']:>6.2f} %")
     print(f"{f'two pulsed PSDs, ADS7950 IIO buffer ({buffered_rate:.0f}/s)':<48} "
-          f"{100 * r['buffered']:>6.2f} %   (target < 3 %)")
+          f"{100 * r['buffered']:>6.2f} %   (target < 3 %; emitters together: 2 slots)")
+    print(f"{'the same, emitters in turn (3 slots a cycle)':<48} {100 * r['in_turn']:>6.2f} %")
     print(f"{f'the same one-shot, MCP3008 via IIO sysfs ({rate:.0f}/s)':<48} "
           f"{100 * r['busy']:>6.2f} %   (each read a twin hand-off)")
     print(f"{'the same, emitters always on (continuous)':<48} {100 * r['steady']:>6.2f} %")

@@ -29,6 +29,21 @@ Templates, as the kernel drivers register them:
   2-3, 3-2, 4-5, 5-4, 6-7, 7-6; ``in_voltage_scale`` and ``in_voltage-voltage_scale`` (scale
   shared by type) = Vref mV / 2**10; no buffer and no sampling frequency (a read converts).
   Codes 0..1023; a negative difference reads 0.
+* ``"ads7950"``, ``"ads7954"``, ``"ads7958"``: ti-ads7950.c's 4-channel parts (12, 10 and 8
+  bits). voltage0..voltage3 [scan index 0..3], soft timestamp [4]; ``in_voltage_scale``
+  shared by type, IIO_VAL_FRACTIONAL range mV / (2**bits - 1) printed "%d.%09u" (range 2 of
+  the chip, 2 x VREF = 5000 mV with ``ADS7950_VREF_MV``; the chip's own LSB is range / 2**bits,
+  so the kernel's scale carries a gain error of one LSB over the range, kept). No sampling
+  frequency: a trigger paces the buffer. Scan type ``le:u<bits>/16>>(12 - bits)`` (IIO_CPU:
+  the host's order) and each buffered word is the chip's whole output frame, the channel
+  address in bits 15-12 above the code, which a reader must mask off (realbits). A ``_raw``
+  read converts at once and works during a capture (the driver takes its own mutex, not
+  direct mode). Buffered: any set of channels; ``trigger/current_trigger`` must name the
+  twin's ``trigger`` (``<root>/triggerN/{name,sampling_frequency}``, an hrtimer trigger as
+  configfs makes it, default 100 Hz), and its ``sampling_frequency`` at enable is the scan
+  rate. Each timer expiry converts the enabled channels at that instant and stamps the scan
+  after the conversion (``iio_get_time_ns`` in the trigger handler); a late expiry does not
+  catch up (``hrtimer_forward_now`` skips the missed periods).
 
 One-shot reads. A kernel computes ``_raw`` when it is read; so does the twin: every
 ``in_<ch>_raw`` is a named FIFO served by its own thread, which blocks in
@@ -56,9 +71,10 @@ between reads: an idle tree costs no CPU for its ``_raw`` files, floating pins i
 Written ``_scale``, ``_sampling_frequency`` and ``current_timestamp_clock`` values are picked
 up within 50 ms; ``file_rate_hz`` is accepted for compatibility and ignored.
 
-Buffered capture (ads1015): the twin looks at ``buffer0/enable`` every 5 ms, before every
-``_raw`` conversion, and before every scan while capturing (also at its modification time, so
-a disable and re-enable between two looks restarts the capture). On
+Buffered capture (ads1015; the ads7950 family as above): the twin looks at
+``buffer0/enable`` every 5 ms, before every ``_raw`` conversion, and before every scan while
+capturing (also at its modification time, so a disable and re-enable between two looks
+restarts the capture). On
 enable it checks what the kernel checks -- exactly one voltage element enabled
 (``iio_validate_scan_mask_onehot``; none: "At least one scan element must be enabled
 first") and a trigger set ("Buffer not started: no trigger") -- and refuses by writing

@@ -43,7 +43,6 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from typing import Protocol
 
 from drivers.adc.base import ChannelScale
@@ -76,21 +75,31 @@ class ScanStream(Protocol):
     def stop_stream(self) -> None: ...
 
 
-@dataclass
 class _Window:
-    """Scans stamped in [start, end) while one slot's emitters were settled."""
+    """Scans stamped in [start, end) while one slot's emitters were settled: per stream
+    column the sum of codes and whether any clipped."""
 
-    cycle: int
-    slot: int
-    start_ns: int
-    end_ns: int
-    sums: list[int]
-    n: int = 0
-    stamp_sum: int = 0
-    clipped: list[bool] = field(default_factory=list)
+    __slots__ = ("clipped", "cycle", "end_ns", "n", "slot", "stamp_sum", "start_ns", "sums",
+                 "volts")
 
-    def mean_stamp(self) -> int:
-        return self.stamp_sum // self.n if self.n else (self.start_ns + self.end_ns) // 2
+    def __init__(self, cycle: int, slot: int, start_ns: int, width: int) -> None:
+        self.cycle = cycle
+        self.slot = slot
+        self.start_ns = start_ns
+        self.end_ns = 1 << 62               # open until the next boundary
+        self.sums = [0] * width
+        self.clipped = [False] * width
+        self.n = 0
+        self.stamp_sum = 0
+        self.volts: list[float] = []        # mean volts per column, once closed and used
+
+    def mean_volts(self, scales: Sequence[ChannelScale]) -> list[float]:
+        """Mean volts per column (computed once); [] when no scan fell in the window."""
+        if not self.volts and self.n:
+            n = self.n
+            self.volts = [(total / n + scale.offset) * scale.scale_v
+                          for total, scale in zip(self.sums, scales, strict=True)]
+        return self.volts
 
 
 class PsdStreamSession:
@@ -173,7 +182,7 @@ class PsdStreamSession:
             self.close()
             raise
         now = time.monotonic_ns()
-        self._windows = [self._new_window(0, 0, now)]
+        self._windows = [_Window(0, 0, now, len(self.stream_channels))]
         self._slot, self._cycle = 0, 0
         self._next_ns = now + self.slot_ns
         self._last_scan_ns = now
@@ -196,18 +205,28 @@ class PsdStreamSession:
     # -- the cycle -------------------------------------------------------------------------
 
     def poll(self) -> list[Measurement]:
-        """Wait for the next slot boundary and switch the emitters; at the end of an all-off
-        window, read the buffer, sort the scans into their windows and return the
-        measurements those windows complete (one read a cycle: the kernel buffer holds the
-        cycle's scans meanwhile)."""
-        wait_ns = self._next_ns - time.monotonic_ns()
-        if wait_ns > 0:
-            if wait_ns > 100_000_000:
-                self.stop.wait(wait_ns / 1e9)
-            else:
-                self.sleep(wait_ns / 1e9)
-            if self.stop.is_set():
-                return []
+        """Run the slot boundaries up to the end of the next all-off window (a cycle),
+        switching the emitters at each; then read the buffer, sort the scans into their
+        windows and return the measurements those windows complete. One read a cycle: the
+        kernel buffer holds the cycle's scans meanwhile. [] when stopped."""
+        while True:
+            wait_ns = self._next_ns - time.monotonic_ns()
+            if wait_ns > 0:
+                if wait_ns > 100_000_000:
+                    self.stop.wait(wait_ns / 1e9)
+                else:
+                    self.sleep(wait_ns / 1e9)
+                if self.stop.is_set():
+                    return []
+            t1 = self._boundary()
+            if self._slot == 1 or self.slots == 1:
+                break           # an all-off window just closed: a cycle is complete
+        self._take_scans(t1)
+        return self._complete()
+
+    def _boundary(self) -> int:
+        """Close the current window, switch the emitters for the next slot and open its
+        window; returns the clock after the switch [ns]."""
         slot = (self._slot + 1) % self.slots
         cycle = self._cycle + (slot == 0)
         t0 = time.monotonic_ns()
@@ -216,7 +235,8 @@ class PsdStreamSession:
         finally:
             t1 = time.monotonic_ns()
             self._windows[-1].end_ns = t0
-            self._windows.append(self._new_window(cycle, slot, t1 + self.settle_ns))
+            self._windows.append(_Window(cycle, slot, t1 + self.settle_ns,
+                                         len(self.stream_channels)))
             self._slot, self._cycle = slot, cycle
         self._next_ns += self.slot_ns
         if t1 - self._next_ns > self.slot_ns:
@@ -224,14 +244,7 @@ class PsdStreamSession:
             for sensor in self.sensors:
                 self._stats[sensor.name].extra["overruns"] += 1
             self._next_ns = t1 + self.slot_ns
-        if slot > 1:
-            return []           # nothing completes here: the scans wait in the buffer
-        self._take_scans(t1)
-        return self._complete()
-
-    def _new_window(self, cycle: int, slot: int, start_ns: int) -> _Window:
-        width = len(self.stream_channels)
-        return _Window(cycle, slot, start_ns, 1 << 62, [0] * width, clipped=[False] * width)
+        return t1
 
     def _switch(self, slot: int) -> None:
         """Emitters for ``slot``: the previous slot's heads off first, then this one's on."""
@@ -305,44 +318,33 @@ class PsdStreamSession:
 
     # -- arithmetic ------------------------------------------------------------------------
 
-    def _means(self, windows: Sequence[_Window], columns: tuple[int, int]
-               ) -> tuple[float, float, int, bool] | None:
-        """Mean volts of two columns over ``windows``, their mean stamp, whether any clipped."""
-        n = sum(w.n for w in windows)
-        if n == 0:
-            return None
-        a, b = columns
-        scale_a, scale_b = self._scales[a], self._scales[b]
-        code_a = sum(w.sums[a] for w in windows) / n
-        code_b = sum(w.sums[b] for w in windows) / n
-        stamp = sum(w.stamp_sum for w in windows) // n
-        clipped = any(w.clipped[a] or w.clipped[b] for w in windows)
-        return ((code_a + scale_a.offset) * scale_a.scale_v,
-                (code_b + scale_b.offset) * scale_b.scale_v, stamp, clipped)
-
     def _measure_pulsed(self, sensor: PsdSensor, before: _Window | None, on: _Window | None,
                         after: _Window) -> PsdReading | None:
+        """On-window minus the background of the all-off windows either side, interpolated
+        to the pulse's mean stamp (or the one all-off window that has scans)."""
         stats = self._stats[sensor.name]
-        columns = self._columns[sensor.name]
-        lit = self._means([on], columns) if on is not None else None
-        dark = [m for m in (self._means([w], columns) for w in (before, after) if w is not None)
-                if m is not None]
-        if lit is None or not dark:
+        a, b = self._columns[sensor.name]
+        lit = on.mean_volts(self._scales) if on is not None else []
+        dark = [w for w in (before, after) if w is not None and w.mean_volts(self._scales)]
+        if not lit or not dark:
             stats.extra["empty_windows"] += 1
             stats.bad_frames += 1
             return None
-        on1, on2, stamp, clipped = lit
-        if len(dark) == 2 and dark[1][2] != dark[0][2]:
-            # ambient interpolated to the pulse's mean stamp
-            w = (stamp - dark[0][2]) / (dark[1][2] - dark[0][2])
-            off1 = dark[0][0] + w * (dark[1][0] - dark[0][0])
-            off2 = dark[0][1] + w * (dark[1][1] - dark[0][1])
-        else:
-            off1 = sum(d[0] for d in dark) / len(dark)
-            off2 = sum(d[1] for d in dark) / len(dark)
-        clipped = clipped or any(d[3] for d in dark)
+        assert on is not None
+        stamp = on.stamp_sum // on.n
+        first = dark[0]
+        off1, off2 = first.volts[a], first.volts[b]
+        if len(dark) == 2:
+            last = dark[1]
+            t_first, t_last = first.stamp_sum // first.n, last.stamp_sum // last.n
+            if t_last != t_first:
+                w = (stamp - t_first) / (t_last - t_first)
+                off1 += w * (last.volts[a] - off1)
+                off2 += w * (last.volts[b] - off2)
+        clipped = on.clipped[a] or on.clipped[b] or any(w.clipped[a] or w.clipped[b]
+                                                         for w in dark)
         r = sensor.transimpedance_ohm
-        reading = interpret(sensor, (on1 - off1) / r, (on2 - off2) / r, (off1 + off2) / r,
+        reading = interpret(sensor, (lit[a] - off1) / r, (lit[b] - off2) / r, (off1 + off2) / r,
                             clipped, True, sensor.temperature_c(), stamp, time.monotonic_ns())
         self._count(sensor, reading)
         return reading
@@ -350,15 +352,20 @@ class PsdStreamSession:
     def _measure_continuous(self, windows: Sequence[_Window]) -> list[Measurement]:
         """Heads without an emitter: the mean over ``windows``, minus the dark current."""
         out = []
+        n = sum(w.n for w in windows)
         for sensor in self.sensors:
             if sensor.emitter is not None:
                 continue
-            means = self._means(windows, self._columns[sensor.name])
-            if means is None:
+            if n == 0:
                 self._stats[sensor.name].extra["empty_windows"] += 1
                 self._stats[sensor.name].bad_frames += 1
                 continue
-            v1, v2, stamp, clipped = means
+            a, b = self._columns[sensor.name]
+            scale_a, scale_b = self._scales[a], self._scales[b]
+            v1 = (sum(w.sums[a] for w in windows) / n + scale_a.offset) * scale_a.scale_v
+            v2 = (sum(w.sums[b] for w in windows) / n + scale_b.offset) * scale_b.scale_v
+            stamp = sum(w.stamp_sum for w in windows) // n
+            clipped = any(w.clipped[a] or w.clipped[b] for w in windows)
             temperature = sensor.temperature_c()
             dark1, dark2 = sensor.dark.at(temperature)
             r = sensor.transimpedance_ohm

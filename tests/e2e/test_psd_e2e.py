@@ -38,6 +38,19 @@ baseline_m = 0.08
 rate_hz = 50.0
 twin = true
 mount = [0.05, -0.12, -90.0]
+
+[[device]]
+name = "psd_buf"
+kind = "psd"
+adc = "iio"
+iio_device = "ads7950"
+iio_trigger = "percept-1khz"
+buffered = true
+emitter_gpio = "/sys/class/gpio/gpio18/value"
+baseline_m = 0.08
+rate_hz = 50.0
+twin = true
+mount = [0.05, 0.12, 90.0]
 """
 
 DAEMON = """
@@ -69,6 +82,19 @@ data_rate_sps = 0
 emitter_gpio = "{psd}/sys/class/gpio/gpio17/value"
 baseline_m = 0.08
 rate_hz = 50.0
+
+[[device]]
+name = "psd_buf"
+kind = "psd"
+adc = "iio"
+iio_device = "ads7950"
+iio_root = "{psd_buf}/sys/bus/iio/devices"
+iio_dev_dir = "{psd_buf}/dev"
+iio_trigger = "percept-1khz"
+buffered = true
+emitter_gpio = "{psd_buf}/sys/class/gpio/gpio18/value"
+baseline_m = 0.08
+rate_hz = 50.0
 """
 
 
@@ -78,18 +104,21 @@ def test_iio_twins_cross_processes_and_survive_the_device_going_away(tmp_path):
     daemon = None
     try:
         roots = {}
-        for _ in range(2):
+        for _ in range(3):
             entry = sim.json_line(timeout=20)
             roots[entry["name"]] = entry["port"]
         endpoint, prefix = f"tcp/127.0.0.1:{free_port()}", f"i{free_port()}"
         (tmp_path / "percept.toml").write_text(DAEMON.format(
-            prefix=prefix, endpoint=endpoint, ir=roots["ir"], psd=roots["psd"]))
+            prefix=prefix, endpoint=endpoint, ir=roots["ir"], psd=roots["psd"],
+            psd_buf=roots["psd_buf"]))
         daemon = Proc("run", "--config", str(tmp_path / "percept.toml"))
         with open_session(BusConfig(listen=(endpoint,)), as_tool=True, wait_s=20) as session:
             ranges: queue.Queue = queue.Queue()
             spots: queue.Queue = queue.Queue()
+            buffered: queue.Queue = queue.Queue()
             subs = [session.declare_subscriber(f"{prefix}/ir_ranger/ir/range", ranges.put),
-                    session.declare_subscriber(f"{prefix}/psd/psd/spot", spots.put)]
+                    session.declare_subscriber(f"{prefix}/psd/psd/spot", spots.put),
+                    session.declare_subscriber(f"{prefix}/psd/psd_buf/range", buffered.put)]
             first = [ranges.get(timeout=30) for _ in range(10)]
             message = messages.deserialize(first[-1].payload.to_bytes(), messages.RANGE)
             assert message.radiation_type == messages.Range.INFRARED
@@ -97,6 +126,11 @@ def test_iio_twins_cross_processes_and_survive_the_device_going_away(tmp_path):
             spot = messages.deserialize(spots.get(timeout=30).payload.to_bytes(),
                                         messages.PSD_SPOT)
             assert spot.pulsed and math.isfinite(spot.position)
+            # the buffered head looks left, at the inner obstacle 2.88 m away at the start,
+            # ranged from the kernel-stamped scans of the other process's ADS7950 buffer
+            left = [messages.deserialize(buffered.get(timeout=30).payload.to_bytes(),
+                                         messages.RANGE) for _ in range(5)]
+            assert all(2.6 < m.range < 3.2 for m in left), [m.range for m in left]
             seq_before = attachment.decode(first[-1].attachment.to_bytes()).seq
 
             sim.send({"name": "ir", "fault": "remove_device"})
