@@ -42,8 +42,9 @@ Templates, as the kernel drivers register them:
   twin's ``trigger`` (``<root>/triggerN/{name,sampling_frequency}``, an hrtimer trigger as
   configfs makes it, default 100 Hz), and its ``sampling_frequency`` at enable is the scan
   rate. Each timer expiry converts the enabled channels at that instant and stamps the scan
-  after the conversion (``iio_get_time_ns`` in the trigger handler); a late expiry does not
-  catch up (``hrtimer_forward_now`` skips the missed periods).
+  with it (the kernel's ``iio_get_time_ns`` in the trigger handler comes microseconds after
+  the conversions); a late expiry does not catch up (``hrtimer_forward_now`` skips the
+  missed periods).
 
 One-shot reads. A kernel computes ``_raw`` when it is read; so does the twin: every
 ``in_<ch>_raw`` is a named FIFO served by its own thread, which blocks in
@@ -862,16 +863,19 @@ class FakeIioDevice:
             return f.read()
 
     def _emit_ads7950(self, capture: _Capture, now: int, offset: int, limit: int) -> None:
-        """The hrtimer fired (at ``now``, however late): one scan, converted now, stamped
-        after the conversion as ti_ads7950_trigger_handler does (iio_get_time_ns), each word
-        the chip's: channel address in bits 15-12, the code left-justified in bits 11-0. A
-        late timer does not catch up: hrtimer_forward_now skips the missed periods."""
+        """The hrtimer fired (at ``now``, however late): one scan of every enabled channel
+        at that instant, each word the chip's: channel address in bits 15-12, the code
+        left-justified in bits 11-0. The stamp is ``now``: the kernel stamps right after
+        the scan's SPI transfer (iio_get_time_ns in ti_ads7950_trigger_handler), a few
+        microseconds after the conversions; the twin's conversions are Python and may be
+        preempted, so it stamps the instant it converts at. A late timer does not catch up:
+        hrtimer_forward_now skips the missed periods."""
         if capture.next_ns > now:
             return
         bits = ADS7950_BITS[self.template]
         words = [(ch.scan_index << 12) | (self._convert(ch, now) << (12 - bits))
                  for ch in capture.channels]
-        stamp = time.monotonic_ns()
+        stamp = now
         scan = (capture.packer.pack(*words, stamp + offset) if capture.timestamp
                 else capture.packer.pack(*words))
         capture.next_ns = _advance(capture.next_ns, round(1e9 / capture.rate_sps), now)

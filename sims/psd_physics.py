@@ -65,6 +65,7 @@ class PsdHead:
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
+        self._last: tuple[int, tuple[float, float]] | None = None
 
     def _world_time(self, mono_ns: int) -> float:
         return (mono_ns - self.start_mono_ns) / 1e9
@@ -91,8 +92,20 @@ class PsdHead:
         return current * fraction, (low + high) / 2
 
     def currents(self, mono_ns: int, emitter_on: bool | None = None) -> tuple[float, float]:
-        """Noiseless electrode currents (I1, I2) [A]."""
-        on = self.emitter_on() if emitter_on is None else emitter_on
+        """Noiseless electrode currents (I1, I2) [A]. Both electrodes sampled at one instant
+        see one emitter state (the last instant's answer is kept): a converter scanning
+        both in one scan converts them microseconds apart, where a twin's thread may be
+        preempted between the two for longer than the emitter's settle time."""
+        if emitter_on is None:
+            cached = self._last
+            if cached is not None and cached[0] == mono_ns:
+                return cached[1]
+            result = self._currents(mono_ns, self.emitter_on())
+            self._last = (mono_ns, result)
+            return result
+        return self._currents(mono_ns, emitter_on)
+
+    def _currents(self, mono_ns: int, on: bool) -> tuple[float, float]:
         signal, centroid = self.signal(mono_ns) if on else (0.0, 0.0)
         dark1, dark2 = self.dark.at(self.temperature_c())
         share2 = 0.5 + centroid / self.length_m

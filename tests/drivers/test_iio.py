@@ -428,7 +428,7 @@ def test_a_stream_without_trigger_is_refused(ads, open_adc):
     adc.start_stream(("voltage0",), 128)
     wait_for(lambda: ads.errors, 2, "the twin to refuse the scan")
     assert "no trigger" in ads.errors[0]
-    with pytest.raises(TransportError, match="needs a trigger"):
+    with pytest.raises(TransportError, match="without its trigger"):
         _collect(adc, 1, timeout_s=2)
 
 

@@ -85,16 +85,22 @@ def _wall_at(distance_m):
     return World([[distance_m, -5.0, distance_m, 5.0]])
 
 
+_instant = [0]
+
+
 def _measure(head, pulsed, r=470e3):
-    """Noisy electrode volts the way the session combines them (no ADC quantisation)."""
+    """Noisy electrode volts the way the session combines them (no ADC quantisation); each
+    pair at an instant of its own (the head answers one instant with one emitter state)."""
+    _instant[0] += 2
+    on_ns, off_ns = _instant[0], _instant[0] + 1
     if pulsed:
         head.emitter_on = lambda: True
-        on = (head.electrode_volts(1, 0), head.electrode_volts(2, 0))
+        on = (head.electrode_volts(1, on_ns), head.electrode_volts(2, on_ns))
         head.emitter_on = lambda: False
-        off = (head.electrode_volts(1, 0), head.electrode_volts(2, 0))
+        off = (head.electrode_volts(1, off_ns), head.electrode_volts(2, off_ns))
         return (on[0] - off[0]) / r, (on[1] - off[1]) / r
     head.emitter_on = lambda: True
-    return head.electrode_volts(1, 0) / r, head.electrode_volts(2, 0) / r
+    return head.electrode_volts(1, on_ns) / r, head.electrode_volts(2, on_ns) / r
 
 
 def test_pulsed_scheme_cancels_strong_ambient_light():
