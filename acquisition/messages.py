@@ -341,13 +341,17 @@ def occupancy_grid(stamp_ns: int, frame_id: str, resolution: float, width: int, 
 
 
 def camera_info(stamp_ns: int, frame_id: str, width: int, height: int, fx: float, fy: float,
-                cx: float, cy: float, distortion: Any) -> Any:
-    """``sensor_msgs/CameraInfo`` of an unrectified monocular camera: K from the intrinsics
-    [px], ``plumb_bob`` D = (k1, k2, p1, p2, k3), R identity, P = [K | 0], no binning or ROI."""
+                cx: float, cy: float, distortion: Any, r: Any = None, p: Any = None) -> Any:
+    """``sensor_msgs/CameraInfo``: K from the intrinsics [px], ``plumb_bob`` D = (k1, k2, p1,
+    p2, k3), no binning or ROI; R and P the stereo calibration's (9 and 12 numbers,
+    row-major) when given, else those of an unrectified monocular camera: R identity,
+    P = [K | 0]."""
     from drivers.video.geometry import camera_matrices
 
-    k, d, r, p = (np.array(m, dtype=np.float64)
-                  for m in camera_matrices(fx, fy, cx, cy, tuple(distortion)))
+    k, d, r0, p0 = (np.array(m, dtype=np.float64)
+                    for m in camera_matrices(fx, fy, cx, cy, tuple(distortion)))
+    r = r0 if r is None else np.asarray(r, dtype=np.float64).reshape(9)
+    p = p0 if p is None else np.asarray(p, dtype=np.float64).reshape(12)
     roi = _T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                   do_rectify=False)
     return _T[CAMERA_INFO](header=header(stamp_ns, frame_id), height=height, width=width,

@@ -198,6 +198,35 @@ def undistort_maps(K: ArrayLike, D: ArrayLike | None, size: tuple[int, int],
     return map1, map2
 
 
+def rectify_maps(K: ArrayLike, D: ArrayLike | None, R: ArrayLike, P: ArrayLike,
+                 size: tuple[int, int], fixed_point: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Maps for :func:`undistort` that also rectify (a stereo pair's R and P, as a
+    ``CameraInfo`` carries them): for each pixel of the rectified image, whose camera matrix
+    is ``P[:, :3]`` and whose axes are the camera's turned by ``R`` (X_rect = R X_cam), the
+    distorted source pixel of camera ``K``, ``D``. The same maps as
+    ``cv2.initUndistortRectifyMap(K, D, R, P)``; ``R`` = I and ``P`` = K give
+    :func:`undistort_maps`."""
+    width, height = (int(n) for n in size)
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {size}")
+    rot = np.asarray(R, np.float64).reshape(3, 3)
+    proj = np.asarray(P, np.float64).reshape(3, -1)[:, :3]
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    xr, yr = _to_normalised(u, v, proj)
+    # the rectified ray (xr, yr, 1) in the camera's own axes: R^T (xr, yr, 1)
+    cam = np.stack([xr, yr, np.ones_like(xr)], axis=-1) @ rot
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(cam[..., 2] > 0, cam[..., 0] / cam[..., 2], np.nan)
+        y = np.where(cam[..., 2] > 0, cam[..., 1] / cam[..., 2], np.nan)
+    map_x, map_y = _to_pixels(*distort(x, y, D), K)
+    map_x = np.nan_to_num(map_x, nan=-1.0).astype(np.float32)
+    map_y = np.nan_to_num(map_y, nan=-1.0).astype(np.float32)
+    if not fixed_point:
+        return map_x, map_y
+    return cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+
+
 def undistort(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray],
               interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """The ideal pinhole image of a distorted ``image`` (any dtype and channel count
@@ -216,6 +245,21 @@ def _field(msg: Any, *names: str) -> Any:
         elif hasattr(msg, name):
             return getattr(msg, name)
     raise KeyError(f"camera info has no field {names[0]!r}")
+
+
+def rectification_from_camera_info(msg: Any) -> tuple[Array, Array]:
+    """``(R (3, 3), P (3, 4))`` of a ``sensor_msgs/CameraInfo``: the stereo rectification
+    rotation and the rectified camera's projection (``P[0, 3] = -fx' B`` for the right camera
+    of a horizontal pair). An all-zero R (an uncalibrated camera) reads as the identity and an
+    all-zero P as ``[K | 0]``."""
+    k = np.asarray(_field(msg, "k", "K"), dtype=np.float64).reshape(3, 3)
+    r = np.asarray(_field(msg, "r", "R"), dtype=np.float64).reshape(3, 3)
+    p = np.asarray(_field(msg, "p", "P"), dtype=np.float64).reshape(3, 4)
+    if not np.any(r):
+        r = np.eye(3)
+    if not np.any(p):
+        p = np.hstack([k, np.zeros((3, 1))])
+    return r.copy(), p.copy()
 
 
 def from_camera_info(msg: Any) -> tuple[Array, Array, tuple[int, int]]:

@@ -85,6 +85,13 @@ KEYS = (
         schema.positive),
     Key("distortion", (list,), [0.0, 0.0, 0.0, 0.0, 0.0],
         "plumb_bob coefficients k1, k2, p1, p2, k3 (section 8.7.1)"),
+    Key("rectification", (list,), [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "stereo calibration: CameraInfo R, the rotation from this camera's axes to the "
+        "rectified pair's (9 numbers, row-major; e.g. R1 or R2 of cv2.stereoRectify)"),
+    Key("projection", (list,), [],
+        "stereo calibration: CameraInfo P, the rectified camera (12 numbers, row-major, in "
+        "the published image's pixels; P[0][3] = -fx' B for the right camera); empty: "
+        "[K | 0]"),
     Key("frame_timeout_s", (float,), 0.5, "wait for one buffer [s]", schema.in_range(0.05, 10)),
     Key("camera_height_m", (float,), 0.3, "twin only: lens height above the floor [m]",
         schema.in_range(0.01, 3.0)),
@@ -144,6 +151,15 @@ class FramegrabberKind:
             if len(q["distortion"]) != 5 or not all(
                     isinstance(x, (int, float)) and math.isfinite(x) for x in q["distortion"]):
                 refuse("distortion", "must be five numbers: k1, k2, p1, p2, k3")
+            for key, n in (("rectification", 9), ("projection", 12)):
+                value = q[key]
+                if (value or key == "rectification") and (len(value) != n or not all(
+                        isinstance(x, (int, float)) and math.isfinite(x) for x in value)):
+                    refuse(key, f"must be {n} numbers (row-major)"
+                           + ("" if key == "rectification" else ", or empty"))
+            r = np.array(q["rectification"], dtype=float).reshape(3, 3)
+            if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+                refuse("rectification", "must be a rotation (orthonormal, determinant +1)")
             if q["encoding"] == "yuv422" and q["pixel_format"] == "GREY":
                 refuse("encoding", "yuv422 needs pixel_format YUYV or UYVY")
             if q["encoding"] == "yuv422" and q["square_pixels"] != "none":
@@ -208,8 +224,10 @@ class FramegrabberKind:
                                  encoding=value.encoding, is_bigendian=0,
                                  step=image.strides[0], data=image.reshape(-1))
         k = value.intrinsics
+        q = device.params
         info = messages.camera_info(stamp, device.frame_id, value.width, value.height,
-                                    k.fx, k.fy, k.cx, k.cy, k.distortion)
+                                    k.fx, k.fy, k.cx, k.cy, k.distortion,
+                                    r=q["rectification"], p=q["projection"] or None)
         eof_sec, eof_nsec = divmod(to_wall_ns(value.eof_mono_ns), 1_000_000_000)
         frame_info = messages.FrameInfo(
             header=messages.header(stamp, device.frame_id), sequence=value.sequence,

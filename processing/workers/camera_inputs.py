@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from acquisition import messages
-from processing.camera import from_camera_info
+from processing.camera import from_camera_info, rectification_from_camera_info
 
 
 def camera_of(key: str) -> str:
@@ -19,20 +19,29 @@ def camera_of(key: str) -> str:
 
 
 class CameraInfos:
-    """The latest ``(K, D, (width, height))`` of each camera, from its camera_info stream."""
+    """The latest ``(K, D, (width, height))`` of each camera, from its camera_info stream, and
+    its stereo rectification ``(R, P)``."""
 
     def __init__(self) -> None:
         self.by_camera: dict[str, tuple[np.ndarray, np.ndarray, tuple[int, int]]] = {}
+        self.rectifications: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def offer(self, key: str, msgtype: str, message: Any) -> bool:
         """Keep ``message`` if it is a CameraInfo; True if it was."""
         if msgtype != messages.CAMERA_INFO:
             return False
-        self.by_camera[camera_of(key)] = from_camera_info(message)
+        camera = camera_of(key)
+        self.by_camera[camera] = from_camera_info(message)
+        self.rectifications[camera] = rectification_from_camera_info(message)
         return True
 
     def get(self, camera: str) -> tuple[np.ndarray, np.ndarray, tuple[int, int]] | None:
         return self.by_camera.get(camera)
+
+    def rectification(self, camera: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(R (3, 3), P (3, 4))`` of ``camera`` (identity and ``[K | 0]`` when it has no
+        stereo calibration); None before its first CameraInfo."""
+        return self.rectifications.get(camera)
 
 
 FACTORS = (1, 2, 3, 4, 6, 8)   # the ones that divide 768 x 576 and 720 x 576 exactly

@@ -2,14 +2,19 @@
 
 Inputs: the ``left`` and ``right`` cameras' images and CameraInfos (defaults ``camera_left``
 and ``camera_right`` of the built-in robot: genlocked, side by side, parallel axes, so a pair
-is two images with the same stamp). Each image is undistorted with its own calibration
-(:mod:`processing.camera`: the epipolar lines are then the rows, for cameras mounted
-parallel; a rotated pair needs stereo rectification, which this worker does not do), shrunk
-``downscale`` times, and the pair is matched by :func:`processing.stereo.disparity`
-(normalised correlation, dynamic programming with occlusions, left-right check). Outputs,
+is two images with the same stamp). Each image is undistorted with its own calibration and
+rectified with the stereo calibration its CameraInfo carries, as ROS's stereo_image_proc
+does: ``R`` turns the camera's axes into the rectified ones and ``P`` is the rectified
+camera (:func:`processing.camera.rectify_maps`; the frame grabber's ``rectification`` and
+``projection`` keys set them, e.g. from ``cv2.stereoRectify``), so that the epipolar lines
+are the rows of a pair that is turned or toed in. Without a stereo calibration (R = I and
+P = [K | 0]) the cameras must be mounted parallel. The baseline is ``-P[0, 3] / P[0, 0]`` of
+the right camera when its P has it, else ``baseline_m``. The images are shrunk
+``downscale`` times and matched by :func:`processing.stereo.disparity` (normalised
+correlation, dynamic programming with occlusions, left-right check). Outputs,
 ``sensor_msgs/Image`` 32FC1: ``disparity`` [px of the published image] and ``depth`` [m],
-NaN where no match is trusted, and ``camera_info``: the left camera's matrix scaled to the
-published size, no distortion (depth = f B / d with that f).
+NaN where no match is trusted, and ``camera_info``: the left (rectified) camera's matrix
+scaled to the published size, no distortion (depth = f B / d with that f).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import numpy as np
 from acquisition import messages, schema
 from acquisition.schema import Key
 from processing import images
-from processing.camera import undistort, undistort_maps
+from processing.camera import rectify_maps, undistort, undistort_maps
 from processing.stereo import depth, disparity
 from processing.worker import Worker
 from processing.workers.camera_inputs import (
@@ -40,8 +45,9 @@ class StereoWorker(Worker):
     keys = (
         Key("left", (str,), "camera_left", "the left (reference) camera's device name"),
         Key("right", (str,), "camera_right", "the right camera's device name"),
-        Key("baseline_m", (float,), 0.12, "distance between the optical centres [m]",
-            schema.positive),
+        Key("baseline_m", (float,), 0.12,
+            "distance between the optical centres [m], when the right camera's P has no "
+            "baseline (P[0, 3] = 0: no stereo calibration)", schema.positive),
         Key("max_disparity", (int,), 128,
             "largest disparity searched [px, full resolution]: f B / the nearest depth "
             "(128 with f = 720 px and B = 0.12 m: 0.68 m)", schema.in_range(4, 512)),
@@ -64,20 +70,34 @@ class StereoWorker(Worker):
         self._maps: dict[str, tuple[bytes, tuple[np.ndarray, np.ndarray]]] = {}
 
     def _rectified(self, camera: str, message: Any) -> np.ndarray | None:
-        """The grey image of ``camera`` undistorted with its calibration, then shrunk."""
+        """The grey image of ``camera`` undistorted and rectified with its calibration, then
+        shrunk; None before its CameraInfo."""
         info = self.infos.get(camera)
-        if info is None:
+        rectification = self.infos.rectification(camera)
+        if info is None or rectification is None:
             return None
         k, d, size = info
+        r, p = rectification
         grey = images.to_grey(message)
-        if np.any(d):
-            ident = k.tobytes() + d.tobytes() + repr(size).encode()
+        turned = not np.allclose(r, np.eye(3)) or not np.allclose(p[:, :3], k)
+        if np.any(d) or turned:
+            ident = k.tobytes() + d.tobytes() + r.tobytes() + p.tobytes() + repr(size).encode()
             cached = self._maps.get(camera)
             if cached is None or cached[0] != ident:
-                cached = (ident, undistort_maps(k, d, size))
+                maps = rectify_maps(k, d, r, p, size) if turned else undistort_maps(k, d, size)
+                cached = (ident, maps)
                 self._maps[camera] = cached
             grey = undistort(grey, cached[1])
         return downscale(grey, self.params["downscale"])
+
+    def baseline_m(self) -> float:
+        """The right camera's stereo baseline from its P, else the ``baseline_m`` key."""
+        rectification = self.infos.rectification(self.params["right"])
+        if rectification is not None:
+            p = rectification[1]
+            if p[0, 3] != 0.0 and p[0, 0] > 0:
+                return -float(p[0, 3]) / float(p[0, 0])
+        return self.params["baseline_m"]
 
     def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         if self.infos.offer(key, msgtype, message) or msgtype != messages.IMAGE:
@@ -104,8 +124,10 @@ class StereoWorker(Worker):
         scale = self.params["downscale"]
         d = disparity(grey_l, grey_r, max(4, self.params["max_disparity"] // scale),
                       window=self.params["window"])
-        k = scaled_k(self.infos.get(self.params["left"])[0], scale)
-        z = depth(d, k[0, 0], self.params["baseline_m"])
+        rectification = self.infos.rectification(self.params["left"])
+        assert rectification is not None
+        k = scaled_k(rectification[1][:, :3], scale)     # the rectified left camera
+        z = depth(d, k[0, 0], abs(self.baseline_m()))
         frame = left.header.frame_id
         self.publish("disparity", messages.IMAGE, images.message(d, "32FC1", stamp_ns, frame),
                      stamp_ns)

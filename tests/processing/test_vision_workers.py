@@ -251,3 +251,72 @@ def test_flow_worker_gives_the_time_to_contact_of_the_wall_ahead():
     for name in ("time_to_contact", "time_to_contact_sigma", "time_to_contact_status",
                  "ahead_vectors", "ahead_baseline_s", "time_to_contact_field", "vectors_used"):
         assert getattr(back, name) == getattr(run[-1], name)
+
+
+def _toed_in_pair(toe_deg):
+    """A pair 0.12 m apart, the right camera turned ``toe_deg`` toward the left one, facing a
+    textured wall 2 m ahead; (left, right, K, the relative pose R, T of cv2.stereoRectify)."""
+    from sims.video.camera import SensorTraits
+    from sims.video.scene import Appearance, Material
+
+    sensor = SensorGeometry(384, 288, 6.4, 4.8)         # square sites, f = 360 px
+    world = World([[2.0, -3.0, 2.0, 3.0]])
+    look = Appearance(materials=(Material((0.62, 0.60, 0.55), contrast=0.45, seed=3),))
+    left = CameraModel(sensor=sensor, lens=Lens(6.0), mount=Pose2D(0.0, 0.06, 0.0),
+                       height_m=0.5, sensor_traits=SensorTraits(snr_db=50.0, seed=4))
+    right = CameraModel(sensor=sensor, lens=Lens(6.0),
+                        mount=Pose2D(0.0, -0.06, math.radians(toe_deg)), height_m=0.5,
+                        sensor_traits=SensorTraits(snr_db=50.0, seed=5))
+    rng = np.random.default_rng(11)
+
+    def grey(camera):
+        luma = camera.expose(world, look, 0.0, rng) @ np.array([0.299, 0.587, 0.114])
+        return np.rint(255 * np.clip(luma, 0, 1) ** (1 / 2.2)).astype(np.uint8)
+
+    r1, t1 = left.world_to_camera(world, 0.0)
+    r2, t2 = right.world_to_camera(world, 0.0)
+    rotation = r2 @ r1.T
+    return (grey(left), grey(right), left.intrinsic_matrix(), rotation,
+            (t2 - rotation @ t1).reshape(3, 1))
+
+
+@pytest.mark.parametrize("calibrated", [True, False])
+def test_stereo_worker_rectifies_a_toed_in_pair_from_its_camera_info(calibrated):
+    toe_deg = 3.0
+    img_l, img_r, k, rotation, translation = _toed_in_pair(toe_deg)
+    size = (img_l.shape[1], img_l.shape[0])
+    d = np.zeros(5)
+    if calibrated:
+        r1, r2, p1, p2, *_ = cv2.stereoRectify(k, d, k, d, size, rotation, translation,
+                                               alpha=0)
+    else:                                               # no stereo calibration given
+        r1 = r2 = np.eye(3)
+        p1 = p2 = np.hstack([k, np.zeros((3, 1))])
+    cfg = parse({"worker": [{"name": "stereo", "kind": "stereo", "downscale": 1,
+                             "max_disparity": 64, "baseline_m": 0.12}]}, "inline")
+    worker = worker_class("stereo")(cfg, cfg.workers[0])
+    out = {}
+    worker.publish = lambda stream, msgtype, message, stamp: out.__setitem__(stream, message)
+    for camera, r, p in (("camera_left", r1, p1), ("camera_right", r2, p2)):
+        info = messages.camera_info(1, camera, size[0], size[1], k[0, 0], k[1, 1], k[0, 2],
+                                    k[1, 2], d, r=r, p=p)
+        worker.handle(f"p/framegrabber/{camera}/camera_info", messages.CAMERA_INFO, info, 1)
+    worker.handle("p/framegrabber/camera_left/image", messages.IMAGE,
+                  images.message(img_l, "mono8", 1, "camera_left"), 1)
+    worker.handle("p/framegrabber/camera_right/image", messages.IMAGE,
+                  images.message(img_r, "mono8", 1, "camera_right"), 1)
+    assert worker.baseline_m() == pytest.approx(0.12, rel=1e-6)
+    z = images.to_array(out["depth"])
+    # the truth: the wall x = 2 m seen along each rectified ray (depth in the rectified frame)
+    u, v = np.meshgrid(np.arange(size[0], dtype=float), np.arange(size[1], dtype=float))
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(p1[:, :3]).T
+    in_camera = rays @ r1                                # R1^T ray: the left camera's axes
+    truth = 2.0 * rays[..., 2] / in_camera[..., 2]
+    centre = (slice(60, 230), slice(80, 300))
+    found = np.isfinite(z[centre])
+    error = np.abs(z[centre][found] / truth[centre][found] - 1)
+    if calibrated:
+        assert found.mean() > 0.8
+        assert np.median(error) < 0.01
+    else:   # 3 deg of toe-in is ~19 px of disparity error: the depth is far off, or absent
+        assert found.mean() < 0.5 or np.median(error) > 0.3
