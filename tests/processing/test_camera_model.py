@@ -218,3 +218,23 @@ def test_straight_edges_are_straight_after_undistortion():
     pinhole, _ = wall_scene(k1=0.0)
     _, truth, _, truth_seam = edges(pinhole, cx, cy, seam_u)
     assert np.max(np.abs(bottom - truth)) < 0.5 and np.max(np.abs(seam - truth_seam)) < 0.5
+
+
+def test_rectify_maps_are_opencvs_init_undistort_rectify_map():
+    from processing.camera import rectify_maps
+
+    k = np.array([[360.0, 0, 191.5], [0, 362.0, 143.5], [0, 0, 1]])
+    d = np.array([-0.05, 0.01, 0.001, -0.002, 0.003])
+    r, _ = cv2.Rodrigues(np.array([0.01, -0.03, 0.005]))
+    p = np.array([[350.0, 0, 180, -42], [0, 350, 140, 0], [0, 0, 1, 0]])
+    ours = rectify_maps(k, d, r, p, (384, 288), fixed_point=False)
+    theirs = cv2.initUndistortRectifyMap(k, d, r, p, (384, 288), cv2.CV_32FC1)
+    for a, b in zip(ours, theirs, strict=True):
+        assert np.abs(a - b).max() < 1e-3
+    # R = I and P = [K | 0]: the plain undistortion maps
+    plain = rectify_maps(k, d, np.eye(3), np.hstack([k, np.zeros((3, 1))]), (384, 288),
+                         fixed_point=False)
+    from processing.camera import undistort_maps
+
+    for a, b in zip(plain, undistort_maps(k, d, (384, 288), fixed_point=False), strict=True):
+        assert np.abs(a - b).max() < 1e-3
