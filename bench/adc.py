@@ -9,9 +9,10 @@ converter's own rate, and daemon CPU with two pulsed PSDs at 100 Hz.
   scan decoder alone.
 * Daemon CPU: two PSD heads with pulsed emitters at 100 Hz on one ADS7950 captured through
   the kernel's IIO triggered buffer (`percept sim` serves the tree and writes the scans: the
-  twin runs in another process; the daemon switches emitters and sorts stamped scans, three
-  wake-ups a cycle). Then the one-shot path: the same heads on one MCP3008 read through IIO
-  sysfs, where every read waits for the twin's hand-off through a FIFO, pulsed and
+  twin runs in another process; the daemon switches emitters and sorts stamped scans: two
+  wake-ups a cycle with the emitters together, three in turn). Then the one-shot path: the
+  same heads on one MCP3008 read through IIO sysfs, where every read waits for the twin's
+  hand-off through a FIFO, pulsed and
   continuous; and against a tree of plain files that answers at once (the daemon's own
   cost, as with polled SPI). Baseline: the same daemon with no devices, and the CPU one
   timer wake-up costs on this machine (the floor under every paced read).

@@ -123,6 +123,7 @@ import contextlib
 import fcntl
 import os
 import random
+import re
 import shutil
 import struct
 import sys
@@ -201,6 +202,9 @@ ADS7950_CHANNELS = tuple(_Channel(f"voltage{pin}", pin, None, pin) for pin in ra
 ADS7950_TIMESTAMP_INDEX = 4             # IIO_CHAN_SOFT_TIMESTAMP(4)
 ADS7950_VREF_MV = 2500                  # REFP of the board; the driver's range 2: 2 x VREF
 HRTIMER_DEFAULT_HZ = 100                # iio-trig-hrtimer's sampling_frequency at creation
+ADS7950_STAMP_LAG_NS = 30_000           # conversion to stamp: the scan's SPI transfer (six
+                                        # 16-bit words at 10 MHz) and the handler's return
+_HRTIMER_RATE_RE = re.compile(r"^\s*(\d+)(?:\.(\d*))?\s*$")   # iio_str_to_fixpoint's form
 TEMPLATES = ("ads1015", "mcp3008", *ADS7950_BITS)
 
 
@@ -287,6 +291,7 @@ class FakeIioDevice:
         self.noise_lsb = noise_lsb
         self.trigger = trigger
         self._trigger_path = ""
+        self._trigger_shown = ""
         self.errors: list[str] = []       # what the kernel would have refused, and why
         self.pushed_scans = 0
         self.dropped_scans = 0
@@ -723,6 +728,8 @@ class FakeIioDevice:
             self._take(f"in_{ch.name}_scale", self._set_scale, ch.name)
             self._take(f"in_{ch.name}_sampling_frequency", self._set_rate, ch.name)
         self._take("current_timestamp_clock", self._set_clock)
+        if self.trigger and self._trigger_path:
+            self._poll_trigger_rate()
         queued = 0
         if self._capture is not None and self._fifo_fd is not None:
             queued = self._queued_bytes() // self._capture.packer.size
@@ -806,8 +813,8 @@ class FakeIioDevice:
         rate = 0.0
         if ads7950 and trigger and trigger == self.trigger:
             try:
-                rate = float(self._read_trigger("sampling_frequency"))
-            except (OSError, ValueError):
+                rate = parse_hrtimer_rate(self._read_trigger("sampling_frequency")) or 0.0
+            except OSError:
                 rate = 0.0
         if not enabled:
             reason = ("no voltage scan element enabled (kernel: 'At least one scan element "
@@ -858,6 +865,29 @@ class FakeIioDevice:
         self._capture = _Capture(channel, packer, timestamp, CLOCKS[self._clock], rate, now,
                                  capacity, next_ns=now + round(1e9 / rate))
 
+    def _poll_trigger_rate(self) -> None:
+        """A written trigger sampling_frequency applies at once, as hrtimer's does (to a
+        running capture from its next expiry); a refused one is written back."""
+        path = os.path.join(self._trigger_path, "sampling_frequency")
+        try:
+            text = self._read_trigger("sampling_frequency")
+        except OSError:
+            return
+        if not text.strip() or text == self._trigger_shown:
+            return
+        rate = parse_hrtimer_rate(text)
+        if rate is None:
+            self.errors.append(f"trigger sampling_frequency {text.strip()!r} refused (EINVAL "
+                               "on a kernel)")
+            text = self._trigger_shown or f"{HRTIMER_DEFAULT_HZ}\n"
+            temporary = path + ".tmp"
+            with open(temporary, "w", encoding="ascii") as f:
+                f.write(text)
+            os.replace(temporary, path)
+        elif self._capture is not None and self._capture.channels:
+            self._capture.rate_sps = rate
+        self._trigger_shown = text
+
     def _read_trigger(self, name: str) -> str:
         with open(os.path.join(self.trigger_path, name), encoding="ascii") as f:
             return f.read()
@@ -865,20 +895,20 @@ class FakeIioDevice:
     def _emit_ads7950(self, capture: _Capture, now: int, offset: int, limit: int) -> None:
         """The hrtimer fired (at ``now``, however late): one scan of every enabled channel
         at that instant, each word the chip's: channel address in bits 15-12, the code
-        left-justified in bits 11-0. The stamp is ``now``: the kernel stamps right after
-        the scan's SPI transfer (iio_get_time_ns in ti_ads7950_trigger_handler), a few
-        microseconds after the conversions; the twin's conversions are Python and may be
-        preempted, so it stamps the instant it converts at. A late timer does not catch up:
-        hrtimer_forward_now skips the missed periods."""
+        left-justified in bits 11-0. The stamp is ``now`` + ``ADS7950_STAMP_LAG_NS``: the
+        kernel stamps after the scan's SPI transfer (iio_get_time_ns in
+        ti_ads7950_trigger_handler); the twin's conversions are Python and may be preempted,
+        so it stamps from the instant it converts at. A late timer does not catch up:
+        hrtimer_forward_now skips the missed periods and keeps the phase."""
         if capture.next_ns > now:
             return
         bits = ADS7950_BITS[self.template]
         words = [(ch.scan_index << 12) | (self._convert(ch, now) << (12 - bits))
                  for ch in capture.channels]
-        stamp = now
+        stamp = now + ADS7950_STAMP_LAG_NS
         scan = (capture.packer.pack(*words, stamp + offset) if capture.timestamp
                 else capture.packer.pack(*words))
-        capture.next_ns = _advance(capture.next_ns, round(1e9 / capture.rate_sps), now)
+        capture.next_ns = _forward(capture.next_ns, round(1e9 / capture.rate_sps), now)
         if self._queued_bytes() + len(scan) > limit:
             self.dropped_scans += 1
             return
@@ -932,6 +962,24 @@ class FakeIioDevice:
         with contextlib.suppress(BlockingIOError):
             while os.read(self._fifo_fd, 65536):
                 pass
+
+
+def _forward(due_ns: int, period_ns: int, now_ns: int) -> int:
+    """hrtimer_forward_now: the expiry moved on by whole periods to the first one after now."""
+    if due_ns > now_ns:
+        return due_ns                   # not expired: nothing to forward
+    return due_ns + period_ns * ((now_ns - due_ns) // period_ns + 1)
+
+
+def parse_hrtimer_rate(text: str) -> float | None:
+    """What iio-trig-hrtimer makes of a written sampling_frequency (iio_str_to_fixpoint, to
+    the milli-hertz): digits with an optional fraction; None for what it refuses (EINVAL:
+    a sign, an exponent, zero, garbage)."""
+    match = _HRTIMER_RATE_RE.match(text)
+    if match is None:
+        return None
+    milli = int(match.group(1)) * 1000 + int(((match.group(2) or "") + "000")[:3])
+    return milli / 1000 if 0 < milli <= 2**32 - 1 else None
 
 
 def _advance(due_ns: int, period_ns: int, now_ns: int) -> int:

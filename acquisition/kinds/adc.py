@@ -82,8 +82,10 @@ ADC_KEYS = (
 IIO_BITS = {"mcp3008": 10, "mcp3004": 10, "mcp3208": 12, "mcp3204": 12}
 # IIO drivers with no sampling frequency of their own: a trigger paces their buffer
 # (ti-ads7950 and its family), a read converts
-IIO_TRIGGER_PACED = ("ads7950", "ads7951", "ads7952", "ads7953", "ads7954", "ads7955",
-                     "ads7956", "ads7957", "ads7958", "ads7959", "ads7960", "ads7961")
+# (ti-ads7950 and its family: name -> input channels), a read converts
+IIO_TRIGGER_PACED = {f"ads79{50 + i}": (4, 8, 12, 16)[i % 4] for i in range(12)}
+# the parts the IIO twin emulates (sims.iio_tree)
+TWIN_IIO_DEVICES = ("ads1015", "mcp3008", "ads7950", "ads7954", "ads7958")
 
 # keys that must agree between devices sharing one converter
 _SHARED = {"iio": ("iio_root", "iio_dev_dir", "data_rate_sps", "iio_trigger"),
@@ -104,6 +106,13 @@ def backend_channel_problem(params: Any, channel: str) -> str | None:
     """Why the converter cannot read ``channel`` (None when it can, or cannot be known)."""
     from drivers.adc import ads1115, mcp3008
 
+    if params["adc"] == "iio" and params["iio_device"] in IIO_TRIGGER_PACED:
+        positive, negative = parse_channel(channel)
+        count = IIO_TRIGGER_PACED[params["iio_device"]]
+        if negative is not None or positive >= count:
+            return (f"the {params['iio_device']} has single-ended inputs voltage0.."
+                    f"voltage{count - 1}, not {channel}")
+        return None
     try:
         if params["adc"] == "ads1115" or (params["adc"] == "iio"
                                           and params["iio_device"] == "ads1015"):
@@ -153,6 +162,10 @@ def validate_adc(config: Config, devices: Sequence[DeviceConfig],
             problem = backend_channel_problem(q, channel)
             if problem:
                 refuse(key, problem)
+        if (device.twin and q["adc"] == "iio" and q["iio_device"] not in TWIN_IIO_DEVICES
+                and not q["iio_device"].startswith("iio:device")):
+            refuse("iio_device", f"the IIO twin emulates {', '.join(TWIN_IIO_DEVICES)} (or "
+                   f"an ads1015 as iio:deviceN), not {q['iio_device']}")
         if q["adc"] == "iio" and q["data_rate_sps"] and (q["iio_device"] in IIO_BITS or
                                                           q["iio_device"] in IIO_TRIGGER_PACED):
             refuse("data_rate_sps", f"the {q['iio_device']} driver converts on each read and "

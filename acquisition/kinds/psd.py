@@ -42,9 +42,11 @@ from drivers.gpio import GpioLine
 from drivers.psd.ir_session import IrRangerSession, IrSensor
 from drivers.psd.position import DarkCurrent, Triangulation
 from drivers.psd.psd_session import PsdReading, PsdSensor, PsdSession
-from drivers.psd.psd_stream import PsdStreamSession
+from drivers.psd.psd_stream import STAMP_LAG_S, PsdStreamSession
 from drivers.psd.sharp import MODELS, SharpCurve
 from sims.world import Pose2D
+
+MAX_BUFFER_SCANS = 65536   # the kernel buffer we ask for at most (1 MiB of 16-byte scans)
 
 TEMPERATURE_KEYS = (
     Key("temperature_c", (float,), 25.0,
@@ -98,7 +100,11 @@ PSD_KEYS = (
         "other's spots): two slots a cycle instead of one per head plus one"),
     Key("scan_rate_sps", (float,), 1000.0,
         "buffered: scans per second, written to the trigger's sampling_frequency",
-        schema.in_range(10.0, 100_000.0)),
+        schema.in_range(10.0, 20_000.0)),
+    Key("pulse_s", (float,), 0.003,
+        "buffered: how long each emitter is on a cycle [s] (its duty cycle is pulse_s * "
+        "rate_hz; the all-off slot takes the rest; 0: equal slots)",
+        schema.in_range(0.0, 10.0)),
     Key("baseline_m", (float,), 0.0,
         "triangulation: emitter-to-lens baseline [m] (0: no ranging)", schema.in_range(0.0, 1.0)),
     Key("focal_length_m", (float,), 0.025, "triangulation: lens focal length [m]",
@@ -198,7 +204,7 @@ class PsdKind(_AdcKind):
 
         validate_adc(config, devices, channels,
                      shared_keys=("rate_hz", "settle_s", "buffered", "scan_rate_sps",
-                                  "emitters_together"))
+                                  "emitters_together", "pulse_s"))
         by_link: dict[str, list[DeviceConfig]] = {}
         for device in devices:
             by_link.setdefault(adc_link(device), []).append(device)
@@ -257,12 +263,28 @@ class PsdKind(_AdcKind):
                    "runs only with a trigger, e.g. an hrtimer trigger made in configfs)")
         pulsed = sum(1 for d in group if d.params["emitter_gpio"])
         slots = (2 if q["emitters_together"] else pulsed + 1) if pulsed else 1
-        slot_s = 1.0 / q["rate_hz"] / slots
-        scans = (slot_s - q["settle_s"]) * q["scan_rate_sps"]
-        if scans < 2:
-            refuse("scan_rate_sps", f"a window of {1e3 * (slot_s - q['settle_s']):.2f} ms "
-                   f"({slots} slots a cycle at {q['rate_hz']:g} Hz, less settle_s) holds "
-                   f"{scans:.1f} scans at {q['scan_rate_sps']:g} scans/s: at least 2 needed")
+        cycle_s = 1.0 / q["rate_hz"]
+        pulse_s = q["pulse_s"] or cycle_s / slots
+        off_s = cycle_s - (slots - 1) * pulse_s
+        if off_s <= 0:
+            refuse("pulse_s", f"{slots - 1} pulses of {pulse_s * 1e3:g} ms do not fit a "
+                   f"cycle of {cycle_s * 1e3:g} ms")
+        guard_s = q["settle_s"] + STAMP_LAG_S
+        for what, length_s, key in (("an emitter's window", pulse_s, "pulse_s"),
+                                    ("the all-off window", off_s, "rate_hz")):
+            if slots == 1 and key == "pulse_s":
+                continue
+            scans = (length_s - guard_s) * q["scan_rate_sps"]
+            if scans < 2:
+                refuse(key if key == "pulse_s" else "scan_rate_sps",
+                       f"{what} of {1e3 * (length_s - guard_s):.2f} ms (less settle_s and "
+                       f"the stamp lag) holds {scans:.1f} scans at {q['scan_rate_sps']:g} "
+                       "scans/s: at least 2 needed")
+        per_cycle = q["scan_rate_sps"] * cycle_s
+        if 4 * per_cycle > MAX_BUFFER_SCANS:
+            refuse("scan_rate_sps", f"{per_cycle:.0f} scans a cycle: the kernel buffer, read "
+                   f"once a cycle, would need over {MAX_BUFFER_SCANS} scans; raise rate_hz "
+                   "or lower scan_rate_sps")
 
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return 1.0 / device.params["rate_hz"]
@@ -290,9 +312,13 @@ class PsdKind(_AdcKind):
                 ctx.temperature_c(device.name)))
         q = devices[0].params
         if q["buffered"]:
+            # the kernel buffer holds four cycles' scans: read once a cycle, it never fills
+            per_cycle = q["scan_rate_sps"] / q["rate_hz"]
+            length = max(1024, 1 << math.ceil(math.log2(4 * per_cycle)))
+            adc.buffer_length = length  # type: ignore[attr-defined]
             return PsdStreamSession(adc, sensors, q["rate_hz"], q["settle_s"],
                                     q["scan_rate_sps"], together=q["emitters_together"],
-                                    stop=ctx.stop)
+                                    pulse_s=q["pulse_s"], stop=ctx.stop)
         # No extra wait for the kernel's ads1015 driver: a PSD reads its two channels in turn,
         # and a read of another channel than the last waits for a fresh conversion.
         return PsdSession(adc, sensors, devices[0].params["rate_hz"],

@@ -247,7 +247,8 @@ class ColumnDecoder:
             column = columns[i]
             if swap:
                 column = [int.from_bytes(v.to_bytes(swap, "little"), "big") for v in column]
-            column = [(v >> shift) & mask for v in column]
+            column = ([(v >> shift) & mask for v in column] if shift
+                      else [v & mask for v in column])
             if sign:
                 column = [(v ^ sign) - sign for v in column]
             columns[i] = column
@@ -642,9 +643,11 @@ class IioAdc:
         numpy call and no :class:`AdcSample` per value. Errors as :meth:`read_stream`, except
         that a non-blocking call (``timeout_s`` 0) that finds nothing does not look at the
         buffer's ``enable``: call :meth:`check_stream` when scans stop coming."""
-        stream, buffer, read_ns = self._read_chunk(timeout_s)
-        if stream.columns is None:
+        stream = self._stream
+        if stream is not None and stream.columns is None:
             raise ValueError(f"{stream.char_device}: an element repeats: use read_stream")
+        stream, buffer, read_ns = self._read_chunk(timeout_s)
+        assert stream.columns is not None
         if not buffer:
             return (), []
         decoded, used = stream.columns.decode(buffer)
@@ -662,6 +665,13 @@ class IioAdc:
         period_ns = 1e9 / stream.rate_sps
         n = len(decoded[0])
         return [read_ns - round((n - 1 - i) * period_ns) for i in range(n)], codes
+
+    def stream_stamped(self) -> bool:
+        """Whether the running stream's scans carry the kernel's timestamp on a clock we can
+        turn into CLOCK_MONOTONIC (else their stamps are made up from the read's time)."""
+        stream = self._stream
+        return (stream is not None and stream.stamp_column is not None
+                and stream.clock is not None and stream.clock in _CLOCKS)
 
     def check_stream(self) -> None:
         """TransportError when the buffer was switched off behind our back."""
@@ -800,7 +810,10 @@ class IioAdc:
         for entry, name in _named_entries(self.iio_root, _TRIGGER_RE):
             rate_path = os.path.join(self.iio_root, entry, "sampling_frequency")
             if name == self.trigger and os.path.isfile(rate_path):
-                _write_attr(rate_path, f"{rate_sps:g}")
+                # fixed point, at most 3 decimals, no exponent: what iio-trig-hrtimer parses
+                # (integers only before Linux 5.13)
+                text = f"{rate_sps:.3f}".rstrip("0").rstrip(".")
+                _write_attr(rate_path, text)
                 break
         _write_attr(current, self.trigger)
 

@@ -37,6 +37,8 @@ from drivers.reading import RangeStatus
 from drivers.session import ChannelStats, Measurement
 
 SHORT_WAIT_NS = 100_000_000   # waits up to this long sleep; longer ones wait on the stop event
+MAX_BLOCK_S = 0.25            # poll returns (empty) rather than block longer: the supervisor's
+                              # heartbeat, which the daemon's watchdog reads
 
 
 class PsdStatus(enum.IntEnum):
@@ -179,6 +181,9 @@ class PsdSession:
         if wait_ns > 0:
             # a short wait is a plain sleep (no Condition and lock a call, as Event.wait
             # makes): a stop is then seen at most SHORT_WAIT_NS late
+            if wait_ns > MAX_BLOCK_S * 1e9:
+                self.stop.wait(MAX_BLOCK_S)
+                return []                   # not due yet: the next call waits on
             if wait_ns > SHORT_WAIT_NS:
                 self.stop.wait(wait_ns / 1e9)
             else:

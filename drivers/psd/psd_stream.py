@@ -3,35 +3,45 @@
 The converter scans all the PSDs' channels continuously (an IIO triggered buffer, e.g. the
 ti-ads7950 driver paced by an hrtimer trigger at ``scan_rate_sps``), each scan stamped by the
 kernel. The session only switches the emitters and sorts the scans by their stamps, so a
-cycle of N pulsed heads costs N + 1 wake-ups and no read that waits for a conversion (the
+cycle of N pulsed heads costs N + 1 wake-ups and one read, none waiting for a conversion (the
 one-shot :class:`~drivers.psd.psd_session.PsdSession` makes four reads a head, each waiting
 for its conversion).
 
-A cycle (``1 / rate_hz``) is N + 1 equal slots: slot 0 with every emitter off, then one slot
-per pulsed head with its emitter on. Decision: one all-off slot for everyone, not each head
+A cycle (``1 / rate_hz``) is slot 0 with every emitter off, then one slot of ``pulse_s`` per
+pulsed head with its emitter on. Decision: one all-off slot for everyone, not each head
 taking its background while another head's emitter is on: a head that sees a neighbour's
 spot (crosstalk) would subtract that light from its own signal. With ``together`` (heads that
 cannot see each other's spots, e.g. looking different ways) every emitter pulses in one
-slot: two slots a cycle, however many heads, and a wake-up fewer per head after the first.
+slot: two slots a cycle, however many heads. ``pulse_s`` bounds each emitter's duty cycle
+(``pulse_s * rate_hz``, as a pulse-rated LED needs); 0 splits the cycle into equal slots.
 The slots are windows of scan stamps::
 
-    |<- slot 0: all off ->|<- slot 1: head A on ->|<- slot 2: head B on ->|<- slot 0 ...
-     t1+settle ....... t0  t1+settle ......... t0  t1+settle ......... t0
+    |<- slot 0: all off ---------->|<- slot 1: head A on ->|<- slot 2: head B on ->|<- 0 ..
+     t1+settle+lag ............. t0  t1+settle+lag ...... t0  t1+settle+lag ...... t0
 
-where t0 / t1 are the clock just before / after the emitter writes of a slot boundary, and
-``settle_s`` keeps out the scans converted while the emitter and the amplifiers settle.
+where t0 / t1 are the clock just before / after the emitter writes of a slot boundary,
+``settle_s`` keeps out the scans converted while the emitter and the amplifiers settle, and
+``STAMP_LAG_S`` the scans stamped after the switch but sampled before it (the kernel stamps
+a scan when its SPI transfer has completed and the trigger's thread has run).
 
 A head's measurement: the mean codes of its on-window minus the background, which is the
 all-off windows before and after interpolated to the on-window's mean stamp (a linear drift
-of ambient light cancels); the result comes one slot after the following all-off window
-closes, about one cycle after the pulse. The stamp is the on-window's mean scan stamp. A code
-at the converter's limit anywhere in the windows used makes the measurement SATURATED. A head
-without an emitter (continuous) averages every window of its cycle and subtracts its
+of ambient light cancels); it is computed when the following all-off window closes, about one
+cycle after the pulse, and stamped at the on-window's mean scan stamp. A code at the
+converter's limit anywhere in the windows used makes the measurement SATURATED. A window
+that lasted under half its planned length (a late wake-up squeezed it) or holds under
+``MIN_SCAN_SHARE`` of the scans its length should bring (none at all, or most lost: the
+kernel buffer overflowed, the trigger stalled) is not used: the measurement is skipped and
+counted (``bad_windows``), never made from what is left. A hole in a window's scans does not
+bias it: the background is interpolated between the windows' mean scan stamps, whatever
+scans they hold. A head without an emitter (continuous)
+averages the all-off windows of its cycle (no other head's light) and subtracts its
 calibrated dark current, as the one-shot session does.
 
 Mains-lit rooms: lights flicker at 100 or 120 Hz; a slot of a few ms averages only part of a
-flicker period, so the background differs between slots. Choose ``rate_hz`` so that a slot
-spans whole flicker periods, or accept the residual (the quality figure reports background).
+flicker period, so the background differs between slots. Choose ``rate_hz`` and ``pulse_s``
+so that the windows span whole flicker periods, or accept the residual (the quality figure
+reports background).
 
 Units: currents [A], volts [V], times CLOCK_MONOTONIC ns unless named ``_s``.
 """
@@ -46,13 +56,17 @@ from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from drivers.adc.base import ChannelScale
+from drivers.adc.iio import READ_SCANS
 from drivers.errors import DeviceTimeout, DriverError, UnsupportedSetting
 from drivers.psd.psd_session import PsdReading, PsdSensor, PsdStatus, interpret
 from drivers.session import ChannelStats, Measurement
 
 STALL_S = 0.5          # no scan for this long: ask the driver whether the buffer still runs
 TIMEOUT_S = 2.0        # no scan for this long while it runs: DeviceTimeout
-READ_SCANS = 64        # scans one read_scans call returns at most (drivers.adc.iio)
+STAMP_LAG_S = 0.0002   # a scan's kernel stamp may follow its sampling by this much
+MIN_SCAN_SHARE = 0.25  # a window with fewer of the scans its length should bring is not used
+MAX_BLOCK_S = 0.25     # poll returns (empty) rather than block longer: the supervisor's
+                       # heartbeat, which the daemon's watchdog reads
 
 
 class ScanStream(Protocol):
@@ -68,6 +82,8 @@ class ScanStream(Protocol):
 
     def start_stream(self, channels: tuple[str, ...], rate_sps: float) -> None: ...
 
+    def stream_stamped(self) -> bool: ...
+
     def read_scans(self, timeout_s: float) -> tuple[Sequence[int], list[Sequence[int]]]: ...
 
     def check_stream(self) -> None: ...
@@ -79,27 +95,39 @@ class _Window:
     """Scans stamped in [start, end) while one slot's emitters were settled: per stream
     column the sum of codes and whether any clipped."""
 
-    __slots__ = ("clipped", "cycle", "end_ns", "n", "slot", "stamp_sum", "start_ns", "sums",
-                 "volts")
+    __slots__ = ("clipped", "cycle", "end_ns", "n", "planned_ns", "slot", "stamp_sum",
+                 "start_ns", "sums", "volts")
 
-    def __init__(self, cycle: int, slot: int, start_ns: int, width: int) -> None:
+    def __init__(self, cycle: int, slot: int, start_ns: int, planned_ns: int,
+                 width: int) -> None:
         self.cycle = cycle
         self.slot = slot
         self.start_ns = start_ns
         self.end_ns = 1 << 62               # open until the next boundary
+        self.planned_ns = planned_ns        # how long it should last
         self.sums = [0] * width
         self.clipped = [False] * width
         self.n = 0
         self.stamp_sum = 0
-        self.volts: list[float] = []        # mean volts per column, once closed and used
+        self.volts: list[float] = []        # mean volts per column, once used
 
     def mean_volts(self, scales: Sequence[ChannelScale]) -> list[float]:
-        """Mean volts per column (computed once); [] when no scan fell in the window."""
+        """Mean volts per column (computed once; scans added later clear it); [] when no
+        scan fell in the window."""
         if not self.volts and self.n:
             n = self.n
             self.volts = [(total / n + scale.offset) * scale.scale_v
                           for total, scale in zip(self.sums, scales, strict=True)]
         return self.volts
+
+    def usable(self, period_ns: float) -> bool:
+        """Closed, at least half as long as planned, and holding scans: at least
+        ``MIN_SCAN_SHARE`` of those its length should bring, and one."""
+        if self.n == 0 or self.end_ns >= 1 << 62:
+            return False
+        length = self.end_ns - self.start_ns
+        return (length >= self.planned_ns // 2
+                and self.n >= MIN_SCAN_SHARE * length / period_ns)
 
 
 class PsdStreamSession:
@@ -107,7 +135,7 @@ class PsdStreamSession:
 
     def __init__(self, adc: ScanStream, sensors: Sequence[PsdSensor], rate_hz: float,
                  settle_s: float, scan_rate_sps: float, together: bool = False,
-                 stop: threading.Event | None = None,
+                 pulse_s: float = 0.0, stop: threading.Event | None = None,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.adc = adc
         self.sensors = list(sensors)
@@ -119,9 +147,15 @@ class PsdStreamSession:
             self._lit += [self.pulsed] if together else [[sensor] for sensor in self.pulsed]
         self._on_slot = {sensor.name: k for k, lit in enumerate(self._lit) for sensor in lit}
         self.slots = len(self._lit)
-        self.slot_ns = int(1e9 / rate_hz / self.slots)
-        self.settle_ns = int(settle_s * 1e9)
+        cycle_ns = int(1e9 / rate_hz)
+        pulse_ns = int(pulse_s * 1e9) if pulse_s > 0 else cycle_ns // self.slots
+        if self.slots > 1 and (self.slots - 1) * pulse_ns >= cycle_ns:
+            raise ValueError(f"{self.slots - 1} pulses of {pulse_s} s do not fit a cycle of "
+                             f"{1 / rate_hz} s")
+        self.slot_ns = [cycle_ns - (self.slots - 1) * pulse_ns] + [pulse_ns] * (self.slots - 1)
+        self.guard_ns = int(settle_s * 1e9) + int(STAMP_LAG_S * 1e9)
         self.scan_rate_sps = scan_rate_sps
+        self.period_ns = 1e9 / scan_rate_sps
         self.stop = stop or threading.Event()
         self.sleep = sleep
         wired: list[str] = []
@@ -134,7 +168,7 @@ class PsdStreamSession:
                          for s in self.sensors}
         self._stats = {s.name: ChannelStats(extra={"saturated": 0, "no_spot": 0,
                                                    "off_device": 0, "overruns": 0,
-                                                   "empty_windows": 0})
+                                                   "bad_windows": 0})
                        for s in self.sensors}
         self._scales: list[ChannelScale] = []
         self._tops: list[int] = []
@@ -145,6 +179,10 @@ class PsdStreamSession:
         self._next_ns = 0
         self._last_scan_ns = 0
         self._streaming = False
+
+    def _window(self, cycle: int, slot: int, start_ns: int) -> _Window:
+        return _Window(cycle, slot, start_ns, self.slot_ns[slot] - self.guard_ns,
+                       len(self.stream_channels))
 
     # -- life cycle ------------------------------------------------------------------------
 
@@ -178,13 +216,17 @@ class PsdStreamSession:
             except ValueError as exc:
                 raise UnsupportedSetting(str(exc)) from exc
             self._streaming = True
+            if not self.adc.stream_stamped():
+                raise UnsupportedSetting(
+                    f"{self.adc.description}: the scans carry no timestamp on a known clock, "
+                    "so they cannot be sorted into emitter-on and emitter-off windows")
         except Exception:
             self.close()
             raise
         now = time.monotonic_ns()
-        self._windows = [_Window(0, 0, now, len(self.stream_channels))]
+        self._windows = [self._window(0, 0, now)]
         self._slot, self._cycle = 0, 0
-        self._next_ns = now + self.slot_ns
+        self._next_ns = now + self.slot_ns[0]
         self._last_scan_ns = now
 
     def close(self) -> None:
@@ -208,14 +250,17 @@ class PsdStreamSession:
         """Run the slot boundaries up to the end of the next all-off window (a cycle),
         switching the emitters at each; then read the buffer, sort the scans into their
         windows and return the measurements those windows complete. One read a cycle: the
-        kernel buffer holds the cycle's scans meanwhile. [] when stopped."""
+        kernel buffer holds the cycle's scans meanwhile. [] when stopped, and after
+        ``MAX_BLOCK_S`` of a longer wait (the next call goes on with the cycle)."""
+        give_up_ns = time.monotonic_ns() + int(MAX_BLOCK_S * 1e9)
         while True:
-            wait_ns = self._next_ns - time.monotonic_ns()
+            now = time.monotonic_ns()
+            wait_ns = self._next_ns - now
             if wait_ns > 0:
-                if wait_ns > 100_000_000:
-                    self.stop.wait(wait_ns / 1e9)
-                else:
-                    self.sleep(wait_ns / 1e9)
+                if self._next_ns > give_up_ns:
+                    self.stop.wait(max(0, give_up_ns - now) / 1e9)
+                    return []
+                self.sleep(wait_ns / 1e9)
                 if self.stop.is_set():
                     return []
             t1 = self._boundary()
@@ -235,15 +280,15 @@ class PsdStreamSession:
         finally:
             t1 = time.monotonic_ns()
             self._windows[-1].end_ns = t0
-            self._windows.append(_Window(cycle, slot, t1 + self.settle_ns,
-                                         len(self.stream_channels)))
+            self._windows.append(self._window(cycle, slot, t1 + self.guard_ns))
             self._slot, self._cycle = slot, cycle
-        self._next_ns += self.slot_ns
-        if t1 - self._next_ns > self.slot_ns:
-            # fell more than a slot behind: restart the schedule, count it
+        self._next_ns += self.slot_ns[slot]
+        if self._next_ns <= t1 + self.guard_ns:
+            # woke a slot or more late: the new window would end before it began; restart
+            # the schedule from now (the squeezed windows are left unused), count it
             for sensor in self.sensors:
                 self._stats[sensor.name].extra["overruns"] += 1
-            self._next_ns = t1 + self.slot_ns
+            self._next_ns = t1 + self.slot_ns[slot]
         return t1
 
     def _switch(self, slot: int) -> None:
@@ -284,6 +329,7 @@ class PsdStreamSession:
             if hi > lo:
                 window.n += hi - lo
                 window.stamp_sum += sum(stamps[lo:hi])
+                window.volts = []
                 sums, clipped = window.sums, window.clipped
                 for i, (column, top, bottom) in enumerate(zip(columns, self._tops,
                                                               self._bottoms, strict=True)):
@@ -312,37 +358,36 @@ class PsdStreamSession:
                                            mine.get(self._on_slot[sensor.name]), closed)
             if reading is not None:
                 out.append(Measurement(sensor.name, reading))
-        out.extend(self._measure_continuous(list(mine.values())))
+        if 0 in mine:
+            out.extend(self._measure_continuous([mine[0]]))
         self._windows = [w for w in windows if w.cycle > cycle]
         return out
 
     # -- arithmetic ------------------------------------------------------------------------
 
+    def _bad(self, sensor: PsdSensor) -> None:
+        stats = self._stats[sensor.name]
+        stats.extra["bad_windows"] += 1
+        stats.bad_frames += 1
+
     def _measure_pulsed(self, sensor: PsdSensor, before: _Window | None, on: _Window | None,
                         after: _Window) -> PsdReading | None:
         """On-window minus the background of the all-off windows either side, interpolated
-        to the pulse's mean stamp (or the one all-off window that has scans)."""
-        stats = self._stats[sensor.name]
-        a, b = self._columns[sensor.name]
-        lit = on.mean_volts(self._scales) if on is not None else []
-        dark = [w for w in (before, after) if w is not None and w.mean_volts(self._scales)]
-        if not lit or not dark:
-            stats.extra["empty_windows"] += 1
-            stats.bad_frames += 1
+        to the pulse's mean stamp."""
+        period = self.period_ns
+        if (on is None or before is None or not on.usable(period)
+                or not before.usable(period) or not after.usable(period)):
+            self._bad(sensor)
             return None
-        assert on is not None
+        a, b = self._columns[sensor.name]
+        lit = on.mean_volts(self._scales)
+        first, last = before.mean_volts(self._scales), after.mean_volts(self._scales)
         stamp = on.stamp_sum // on.n
-        first = dark[0]
-        off1, off2 = first.volts[a], first.volts[b]
-        if len(dark) == 2:
-            last = dark[1]
-            t_first, t_last = first.stamp_sum // first.n, last.stamp_sum // last.n
-            if t_last != t_first:
-                w = (stamp - t_first) / (t_last - t_first)
-                off1 += w * (last.volts[a] - off1)
-                off2 += w * (last.volts[b] - off2)
-        clipped = on.clipped[a] or on.clipped[b] or any(w.clipped[a] or w.clipped[b]
-                                                         for w in dark)
+        t_first, t_last = before.stamp_sum // before.n, after.stamp_sum // after.n
+        w = (stamp - t_first) / (t_last - t_first) if t_last != t_first else 0.5
+        off1 = first[a] + w * (last[a] - first[a])
+        off2 = first[b] + w * (last[b] - first[b])
+        clipped = any(window.clipped[a] or window.clipped[b] for window in (on, before, after))
         r = sensor.transimpedance_ohm
         reading = interpret(sensor, (lit[a] - off1) / r, (lit[b] - off2) / r, (off1 + off2) / r,
                             clipped, True, sensor.temperature_c(), stamp, time.monotonic_ns())
@@ -352,13 +397,13 @@ class PsdStreamSession:
     def _measure_continuous(self, windows: Sequence[_Window]) -> list[Measurement]:
         """Heads without an emitter: the mean over ``windows``, minus the dark current."""
         out = []
+        windows = [w for w in windows if w.usable(self.period_ns)]
         n = sum(w.n for w in windows)
         for sensor in self.sensors:
             if sensor.emitter is not None:
                 continue
             if n == 0:
-                self._stats[sensor.name].extra["empty_windows"] += 1
-                self._stats[sensor.name].bad_frames += 1
+                self._bad(sensor)
                 continue
             a, b = self._columns[sensor.name]
             scale_a, scale_b = self._scales[a], self._scales[b]

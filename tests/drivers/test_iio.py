@@ -502,3 +502,30 @@ def test_a_one_shot_read_during_a_capture_is_a_busy_device(ads, open_adc):
         adc.read("voltage3")
     adc.stop_stream()
     assert adc.read("voltage3").volts == pytest.approx(VOLTS[3], abs=1e-3)
+
+
+def test_column_decoder_agrees_with_the_numpy_decoder_on_random_layouts():
+    import random
+
+    from drivers.adc.iio import ScanLayout, parse_scan_type
+
+    rng = random.Random(7)
+    for _ in range(300):
+        elements = []
+        for index in range(rng.randint(1, 5)):
+            storage = rng.choice((8, 16, 32, 64))
+            real = rng.randint(1, storage)
+            shift = rng.randint(0, storage - real)
+            text = (f"{rng.choice('bl')}e:{rng.choice('su')}{real}/{storage}>>{shift}")
+            elements.append((f"voltage{index}", index, parse_scan_type(text)))
+        if rng.random() < 0.7:
+            elements.append(("timestamp", 9, parse_scan_type("le:s64/64>>0")))
+        layout = ScanLayout(elements)
+        buffer = bytes(rng.getrandbits(8) for _ in range(layout.scan_bytes * 5 + 3))
+        values, used = layout.decode(buffer)
+        decoder = layout.column_decoder()
+        assert decoder is not None
+        columns, used_too = decoder.decode(buffer)
+        assert used_too == used
+        for column, element in zip(columns, layout.elements, strict=True):
+            assert list(column) == values[element.name].tolist(), element

@@ -114,7 +114,7 @@ def test_two_pulsed_heads_range_their_walls_through_one_stream(tmp_path):
         stamps = [r.stamp_mono_ns for r in readings]
         gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
         assert sorted(gaps)[len(gaps) // 2] == pytest.approx(20e6, rel=0.1)   # 50 Hz
-    assert session.stats("psd0").extra["empty_windows"] <= 1     # the first cycle's, at most
+    assert session.stats("psd0").extra["bad_windows"] <= 1     # the first cycle's, at most
     assert not rig.fake.errors
     # the emitters are off after close
     assert not rig.heads[0].emitter_on() and not rig.heads[1].emitter_on()
@@ -202,3 +202,95 @@ def test_buffer_switched_off_behind_our_back_is_a_transport_error(tmp_path):
                     session.poll()
         finally:
             session.close()
+
+
+def test_late_wake_ups_restart_the_schedule_and_give_no_wrong_range(tmp_path):
+    with Rig(tmp_path) as rig:
+        session = rig.session()
+        calls = [0]
+
+        def late_sleep(seconds):
+            calls[0] += 1
+            # every seventh wait overshoots by 1.2 to 1.7 slots (6.7 ms at 50 Hz, 3 slots)
+            extra = (0.008 + 0.0015 * (calls[0] % 3)) if calls[0] % 7 == 0 else 0.0
+            time.sleep(seconds + extra)
+
+        session.sleep = late_sleep
+        session.open()
+        try:
+            got = _collect(session, 12)
+        finally:
+            session.close()
+    assert session.stats("psd0").extra["overruns"] > 0
+    for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
+        assert len(got[name]) >= 12
+        for r in got[name]:
+            assert r.status is PsdStatus.OK
+            assert r.range_m == pytest.approx(truth, rel=0.01)
+
+
+def test_scans_lost_to_a_full_kernel_buffer_are_not_a_measurement(tmp_path):
+    with Rig(tmp_path) as rig:
+        rig.adc.buffer_length = 8          # 20 scans a cycle: most of each cycle is lost
+        session = rig.session()
+        session.open()
+        try:
+            got = {"psd0": [], "psd1": []}
+            for _ in range(30):
+                for m in session.poll():
+                    got[m.channel].append(m.value)
+        finally:
+            session.close()
+    assert rig.fake.dropped_scans > 0
+    assert session.stats("psd0").extra["bad_windows"] + \
+        session.stats("psd1").extra["bad_windows"] >= 10
+    for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
+        for r in got[name]:              # whatever came through is right
+            assert r.range_m == pytest.approx(truth, rel=0.01)
+
+
+def test_a_stream_without_kernel_stamps_is_refused(tmp_path):
+    from drivers.errors import UnsupportedSetting
+
+    with Rig(tmp_path) as rig:
+        rig.adc.stream_stamped = lambda: False
+        session = rig.session()
+        with pytest.raises(UnsupportedSetting, match="no timestamp"):
+            session.open()
+    assert not rig.heads[0].emitter_on()
+
+
+def test_the_emitters_duty_cycle_follows_pulse_s(tmp_path):
+    with Rig(tmp_path) as rig:
+        session = PsdStreamSession(rig.adc, rig.sensors, 50.0, 0.0003, 1000.0, pulse_s=0.004,
+                                   stop=threading.Event())
+        assert session.slot_ns == [12_000_000, 4_000_000, 4_000_000]
+        session.open()
+        try:
+            got = _collect(session, 5)
+        finally:
+            session.close()
+    for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
+        assert all(r.range_m == pytest.approx(truth, rel=0.01) for r in got[name])
+
+
+def test_a_slow_cycle_does_not_block_the_supervisor(tmp_path):
+    # at 0.5 Hz a cycle is 2 s: poll comes back (empty) at least every 0.25 s meanwhile,
+    # for the supervisor's heartbeat, and the cycle goes on
+    with Rig(tmp_path) as rig:
+        rig.adc.buffer_length = 8192       # the daemon sizes it: four cycles' scans
+        session = rig.session(rate_hz=0.5)
+        session.open()
+        longest, got = 0.0, []
+        try:
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                start = time.monotonic()
+                got += session.poll()
+                longest = max(longest, time.monotonic() - start)
+                if len(got) >= 2:
+                    break
+        finally:
+            session.close()
+    assert longest < 0.4
+    assert len(got) >= 2 and all(m.value.status is PsdStatus.OK for m in got)

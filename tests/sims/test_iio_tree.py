@@ -521,3 +521,77 @@ def test_constructor_checks():
         FakeIioDevice("r", "d", pins, template="ad7091")
     with pytest.raises(ValueError, match="8, 16, 32"):
         FakeIioDevice("r", "d", pins, sampling_frequency=100)
+
+
+@pytest.mark.parametrize(("template", "bits"), [("ads7950", 12), ("ads7954", 10),
+                                                ("ads7958", 8)])
+def test_ads7950_family_tree_scans_and_trigger(make, template, bits):
+    fake = make(template=template, trigger="t0")
+    shift = 12 - bits
+    assert _read(fake, "name") == f"{template}\n"
+    assert _read(fake, "in_voltage_scale") == f"{format_fraction(5000, 2**bits - 1)}\n"
+    assert _read(fake, "buffer0/in_voltage2_type") == f"{ENDIAN}:u{bits}/16>>{shift}\n"
+    assert _read(fake, "buffer0/in_timestamp_index") == "4\n"
+    assert not os.path.exists(os.path.join(fake.path, "in_voltage0_sampling_frequency"))
+    # one-shot: the code; 1.0 V on input 0, 0.25 V on input 1, 1 LSB = 5 V / 2**bits
+    assert int(_raw(fake, "voltage0")) == round(1.0 / (5.0 / 2**bits))
+    trigger = os.path.join(fake.root, "trigger0")
+    with open(os.path.join(trigger, "name")) as f:
+        assert f.read() == "t0\n"
+    with open(os.path.join(trigger, "sampling_frequency"), "w") as f:
+        f.write("500\n")
+    for name in ("voltage0", "voltage1", "timestamp"):
+        _write(fake, f"buffer0/in_{name}_en", "1\n")
+    _write(fake, "trigger/current_trigger", "t0\n")
+    _write(fake, "current_timestamp_clock", "monotonic\n")
+    _write(fake, "buffer0/length", "64\n")
+    fd = os.open(fake.char_device, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        _write(fake, "buffer0/enable", "1\n")
+        wait_for(lambda: fake.queued_scans >= 20, 5, "scans")
+        data = os.read(fd, 16 * 20)
+    finally:
+        os.close(fd)
+    scans = list(struct.iter_unpack("=2H4xq", data))
+    for word0, word1, _ in scans:
+        # the channel address above the code, left-justified in 12 bits
+        assert word0 >> 12 == 0 and word1 >> 12 == 1
+        assert (word0 & 0xFFF) >> shift == round(1.0 / (5.0 / 2**bits))
+        assert (word1 & 0xFFF) >> shift == round(0.25 / (5.0 / 2**bits))
+    periods = [b[2] - a[2] for a, b in zip(scans, scans[1:], strict=False)]
+    assert statistics.median(periods) == pytest.approx(2e6, rel=0.1)     # 500 scans/s
+
+
+def format_fraction(numerator, denominator):
+    nano = numerator * 1_000_000_000 // denominator
+    return f"{nano // 1_000_000_000}.{nano % 1_000_000_000:09d}"
+
+
+def test_hrtimer_rate_is_parsed_as_the_kernel_parses_it(make):
+    from sims.iio_tree import parse_hrtimer_rate
+
+    assert parse_hrtimer_rate("1000\n") == 1000.0
+    assert parse_hrtimer_rate("2.5") == 2.5
+    assert parse_hrtimer_rate("12.34567") == 12.345        # milli-hertz
+    for refused in ("1e3", "-5", "0", "fast", ""):
+        assert parse_hrtimer_rate(refused) is None
+    fake = make(template="ads7950", trigger="t0")
+    path = os.path.join(fake.root, "trigger0", "sampling_frequency")
+    with open(path, "w") as f:
+        f.write("1e+06\n")
+    def written_back():
+        with open(path) as f:
+            return f.read() == "100\n"
+
+    wait_for(written_back, 2, "the refused rate written back")
+    assert any("refused" in e for e in fake.errors)
+
+
+def test_ads7950_refuses_a_trigger_it_does_not_have(make):
+    fake = make(template="ads7950", trigger="t0")
+    _write(fake, "buffer0/in_voltage0_en", "1\n")
+    _write(fake, "trigger/current_trigger", "other\n")
+    _write(fake, "buffer0/enable", "1\n")
+    wait_for(lambda: fake.errors, 2, "the refusal")
+    assert "no trigger named 'other'" in fake.errors[0]
+    assert _read(fake, "buffer0/enable") == "0\n"
