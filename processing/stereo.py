@@ -15,11 +15,12 @@ Matching (8.9.2), :func:`disparity`:
 
 * Cost: the zero-mean normalised cross-correlation C of equation 8.2 over a square ``window``
   (window means and standard deviations from box filters, the cross term one box filter per
-  disparity, all columns and rows at once); matching left pixel x with right pixel x - d costs
-  ``|1 - C| = 1 - C`` in [0, 2]. A window whose standard deviation is below ``min_texture``
-  [grey levels] has no usable correlation: C = 0 at every disparity, and the result is NaN.
-  Windows cut by the image border (the left window beyond the right edge, the right window
-  beyond the left edge) also get C = 0.
+  disparity over a chunk of columns and all rows at once, in integers for uint8 images);
+  matching left pixel x with right pixel x - d costs ``|1 - C| = 1 - C`` in [0, 2]. A window
+  whose standard deviation is below ``min_texture`` [grey levels] has no usable correlation:
+  C = 0 at every disparity, and the result is NaN. Windows cut by the image border (the left
+  window beyond the right edge, the right window beyond the left edge) also get C = 0. The
+  costs are kept as int16 in steps of 1 / 16384 (:func:`correlation` gives C unrounded).
 * Dynamic programming along each row through the matching space (figure 8.19): a monotone path
   from the start to the end of the two epipolar lines; each step matches the next left pixel
   with the next right pixel (cost 1 - C) or skips a left pixel (occluded in the right image:
@@ -27,31 +28,38 @@ Matching (8.9.2), :func:`disparity`:
   shrinks by one), each skip costing ``occlusion_cost`` (figure 8.20). Monotone paths are the
   ordering constraint, runs of skips the occlusion jumps. A path may start and end anywhere on
   the borders of the matching space (pixels beyond the other camera's view are skipped free).
-  The exact minimum of the summed cost is found in cyclopean coordinates (x_left + x_right),
-  vectorised over all rows at once, and read back along the path; skipped left pixels are NaN.
+  The minimum of the summed cost is found in cyclopean coordinates (x_left + x_right),
+  vectorised over all rows at once and computed chunk by chunk of columns as the costs are,
+  and read back along the path; skipped left pixels are NaN. It is exact for the costs
+  rounded to int16 steps of 1 / 512 (while max_disparity * occlusion_cost <= 40 and
+  max_disparity < 120; coarser steps beyond), the values of each row shifted by their
+  minimum as the paths advance.
 * A single skipped left pixel between matches one disparity apart (the staircase a slanted
   surface leaves in a one-pixel-per-step path) takes the cheaper of the two disparities.
 * Sub-pixel: the vertex of the parabola through the cost at the path's disparity and its two
   neighbours.
 * Left-right check: the right-to-left disparities are read off the same path (the objective is
   symmetric in the two images, so a right-referenced dynamic programming returns the same
-  path) and refined from the right image's side (the left window moving against the fixed
-  right one); left pixels whose right-image match at round(x - dL) holds a disparity more than
+  path; a left pixel filled in by the staircase rule adds no right-image match) and refined
+  from the right image's side (the left window moving against the fixed right one); left
+  pixels whose right-image match at round(x - dL) holds a disparity more than
   ``lr_tolerance`` [px] away are NaN (:func:`left_right_check`).
 * Depth edges: a window that straddles a depth edge matches partly on either side and can
   misplace the edge by up to half a window (foreground fattening): ``edge_margin`` pixels on the
   near (larger-disparity) side of every jump of >= 1.5 px between valid neighbours in a row,
   and the first pixel on the far side, are NaN.
 
-Pure functions of their arguments. Scratch arrays (the cost volume and the path choices) are
-kept per thread between calls, since first-touching ~200 MB of fresh memory per 768 x 576
-pair costs more than the matching; ``workers > 1`` uses a lasting pool of threads.
+Pure functions of their arguments. Scratch arrays (the kept costs, the path choices, the
+window statistics) are kept per thread between calls, since first-touching ~170 MB of fresh
+memory per 768 x 576 pair (80 disparities) costs more than the matching; ``workers > 1``
+uses a lasting pool of threads.
 """
 
 from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
@@ -66,11 +74,19 @@ __all__ = [
     "left_right_check",
 ]
 
-_INF = np.float32(np.inf)
 # A disparity jump at least this large [px] between neighbours in a row is a depth edge.
 _EDGE_JUMP_PX = 1.5
-# Bytes of one per-disparity array of a column chunk of the correlation.
-_CHUNK_BYTES = 160 * 1024
+# Bytes of the int16 costs (both parities, all disparities) of a chunk of columns, per
+# disparity: the chunk's columns are 1 / 4 of this over the rows.
+_CHUNK_BYTES = 147456
+# Costs are kept for the sub-pixel step as int16 in units of 1 / _COST_SCALE (-C in [-1, 1]);
+# _COST_INF stands for inf.
+_COST_SCALE = 16384.0
+_COST_INF = 32767
+# Steps between the dynamic programming's shifts of each row's values.
+_RENORM = 16
+# Pixels per chunk of columns in the sub-pixel step.
+_POST_ELEMENTS = 32768
 # Rows per strip below which splitting the image across workers is not worth it.
 _MIN_STRIP_ROWS = 16
 
@@ -80,7 +96,7 @@ _SCRATCH = threading.local()
 def _scratch(name: str, shape: tuple[int, ...], dtype: type, tag: object = None
              ) -> tuple[np.ndarray, bool]:
     """A per-thread scratch array kept between calls, and whether it is new (or was last used
-    with another ``tag``). The cost volume and path choices of a 768 x 576 pair are ~200 MB:
+    with another ``tag``). The kept costs and path choices of a 768 x 576 pair are ~150 MB:
     first-touching that much fresh memory on every call costs more than the matching."""
     store = _SCRATCH.__dict__.setdefault("arrays", {})
     entry = store.get(name)
@@ -101,11 +117,18 @@ def _as_grey(image: ArrayLike, name: str) -> np.ndarray:
     if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer)
                                or np.issubdtype(a.dtype, np.floating)):
         raise ValueError(f"{name} must be integer or float, got {a.dtype}")
-    return a.astype(np.float32)
+    if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
+        raise ValueError("images must be finite")
+    return a
 
 
 def _check(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int
-           ) -> tuple[np.ndarray, np.ndarray]:
+           ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The validated pair transposed, float32 (cols, rows) (a disparity then shifts whole
+    rows), less a middle grey level (128 for uint8, else their mean rounded to an integer):
+    the correlation does not change, and its sums of products stay small (exact for integer
+    images). Also whether the pair is uint8 (products of the shifted grey levels then fit
+    int16)."""
     lt = _as_grey(left, "left")
     rt = _as_grey(right, "right")
     if lt.shape != rt.shape:
@@ -116,76 +139,143 @@ def _check(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int
         raise ValueError(f"images {lt.shape} are smaller than the window {window}")
     if int(max_disparity) != max_disparity or not 1 <= max_disparity < lt.shape[1]:
         raise ValueError(f"max_disparity must be an integer in [1, cols), got {max_disparity}")
-    if not (np.isfinite(lt).all() and np.isfinite(rt).all()):
-        raise ValueError("images must be finite")
-    return lt, rt
+    out = np.empty((2, lt.shape[1], lt.shape[0]), np.float32)
+    for image, dst in ((lt, out[0]), (rt, out[1])):
+        if (image.dtype in (np.uint8, np.uint16, np.int16, np.float32)
+                and image.strides[1] == image.itemsize and image.strides[0] > 0):
+            image = cv2.transpose(image)      # (much faster than numpy's strided copy)
+            np.copyto(dst, image, casting="unsafe")
+        else:
+            np.copyto(dst, image.T, casting="unsafe")
+    small = lt.dtype == np.uint8 and rt.dtype == np.uint8
+    if small:
+        centre = np.float32(128.0)
+    else:
+        centre = np.float32(np.rint(cv2.mean(out[0])[0] / 2 + cv2.mean(out[1])[0] / 2))
+    out -= centre
+    return out[0], out[1], small
 
 
-def _window_stats(img_t: np.ndarray, window: int, min_texture: float
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Window mean, standard deviation, and 1/std (0 where std < ``min_texture``)."""
+def _window_stats(img_t: np.ndarray, window: int, min_texture: float, mu: np.ndarray,
+                  sigma: np.ndarray, inv: np.ndarray) -> None:
+    """Window mean ``mu``, standard deviation ``sigma``, and ``inv`` 1/std (0 where std <
+    ``min_texture``), into the given arrays."""
     k = (window, window)
-    mu = cv2.boxFilter(img_t, -1, k, borderType=cv2.BORDER_REFLECT)
-    sq = cv2.boxFilter(img_t * img_t, -1, k, borderType=cv2.BORDER_REFLECT)
-    sigma = np.sqrt(np.maximum(sq - mu * mu, 0.0))
-    textured = sigma >= max(min_texture, 1e-6)
-    inv = np.zeros_like(sigma)
-    np.divide(1.0, sigma, out=inv, where=textured)
-    return mu, sigma, inv
+    cv2.boxFilter(img_t, -1, k, dst=mu, borderType=cv2.BORDER_REFLECT)
+    cv2.sqrBoxFilter(img_t, cv2.CV_32F, k, dst=sigma, borderType=cv2.BORDER_REFLECT)
+    cv2.multiply(mu, mu, dst=inv)
+    sigma -= inv
+    np.maximum(sigma, 0.0, out=sigma)
+    np.sqrt(sigma, out=sigma)
+    inv[...] = 0.0
+    np.divide(1.0, sigma, out=inv, where=sigma >= max(min_texture, 1e-6))
 
 
-def _costs(lt: np.ndarray, rt: np.ndarray, keep: slice, max_disparity: int, window: int,
-           min_texture: float) -> tuple[np.ndarray, np.ndarray]:
-    """Negated correlations -C of the image rows ``keep`` (the match cost 1 - C less its
-    constant 1), in the sheared layout the dynamic programming reads (the rows beyond
-    ``keep`` only feed the windows). Flat windows and windows cut by the border have C = 0.
-
-    Returns (S, sigma_left): S float32 (2, cols + 2, n + 2, rows kept), n = max_disparity
-    // 2 + 1, with ``S[d % 2, 1 + x - d // 2, 1 + d // 2, row]`` the cost of left (row, x) at
-    disparity d; inf where x < d, x >= cols, and in the one-entry pads around the columns and
-    disparities (so neighbours of any node can be read without bounds checks). sigma_left
-    (cols, rows kept): the left window standard deviations.
+class _Costs:
+    """The match costs -C of the image rows ``keep`` (the cost 1 - C less its constant 1),
+    disparity by disparity over chunks of the sheared columns the dynamic programming
+    advances through (the rows beyond ``keep`` only feed the windows). Flat windows and
+    windows cut by the border have C = 0. ``sigma`` (cols, rows kept): the left window
+    standard deviations.
     """
-    L = np.ascontiguousarray(lt.T)          # (cols, rows): a disparity shifts whole rows
-    R = np.ascontiguousarray(rt.T)
-    W = L.shape[0]
-    D = max_disparity
-    n = D // 2 + 1
-    h = window // 2
-    muL, sL, aL = _window_stats(L, window, min_texture)
-    muR, _, aR = _window_stats(R, window, min_texture)
-    bL = muL * aL                            # C = aL aR cross - bL bR (cross: window mean of
-    bR = muR * aR                            # L R), so -C = bL bR + (-aL) aR cross
-    nL, bL = -aL[:, keep], bL[:, keep]
-    Hk = nL.shape[1]
-    padded, fresh = _scratch("costs", (2, W + 2, n + 2, Hk), np.float32, tag=D)
-    if fresh:                                # inf where no match can be, fixed by shape and D:
-        padded.fill(_INF)                    # the cost writes below never touch it
-    S = padded[:, 1: W + 1, 1: n + 1]
-    aR, bR = aR[:, keep], bR[:, keep]
-    # Columns in chunks whose per-disparity arrays stay in the core's cache.
-    chunk = max(16, _CHUNK_BYTES // (4 * L.shape[1]))
-    prod = np.empty((chunk + 2 * h, L.shape[1]), np.float32)
-    cross = np.empty((chunk + 2 * h, L.shape[1]), np.float32)
-    aa = np.empty((chunk, Hk), np.float32)
-    ksize = (window, window)
-    for x0 in range(0, W, chunk):
-        x1 = min(x0 + chunk, W)
-        for d in range(min(D, x1 - 1) + 1):
-            p, k = d & 1, d >> 1
-            lo, hi = max(x0 - h, d), min(x1 + h, W)   # products the windows need
-            xs = max(x0, d)                            # first column with a right pixel
-            n_in, n_out = hi - lo, x1 - xs
+
+    def __init__(self, L: np.ndarray, R: np.ndarray, keep: slice, max_disparity: int,
+                 window: int, min_texture: float, chunk: int, small: bool = False) -> None:
+        """``L``, ``R``: the images transposed (:func:`_check`), the rows ``keep`` and the
+        window // 2 rows either side (as far as the images go). ``small``: grey levels
+        whose products fit int16 (the window sums of products are then taken in integers,
+        exactly as in float32 and faster)."""
+        self.L, self.R = L, R
+        self.ksize = (window, window)
+        # Kept per thread: first-touching fresh memory for these costs more than the
+        # arithmetic.
+        stats, _ = _scratch("stats", (7, *L.shape), np.float32)
+        self.L16 = self.R16 = None
+        if small:
+            ints, _ = _scratch("ints", (2, *L.shape), np.int16)
+            self.L16, self.R16 = ints
+            np.copyto(self.L16, L, casting="unsafe")
+            np.copyto(self.R16, R, casting="unsafe")
+        self.W = L.shape[0]
+        self.D = max_disparity
+        self.n = max_disparity // 2 + 1
+        self.h = window // 2
+        self.ones = np.ones(window, np.float32)
+        muL, sL, aL, muR, sR, aR, nL = stats
+        _window_stats(L, window, min_texture, muL, sL, aL)
+        _window_stats(R, window, min_texture, muR, sR, aR)
+        # C = aL aR cross / N - bL bR (cross: window sum of L R, N pixels), so -C = bL bR +
+        # (-aL / N) aR cross
+        np.multiply(aL, np.float32(-1.0 / (window * window)), out=nL)
+        muL *= aL
+        muR *= aR
+        self.bL, self.nL, self.bR, self.aR = muL[:, keep], nL[:, keep], muR[:, keep], aR[:, keep]
+        self.keep = keep
+        self.sigma = sL[:, keep]
+        Hk = self.sigma.shape[1]
+        self.rows = Hk
+        self.width = chunk
+        self.prod = np.empty((chunk + self.n + 2 * self.h, L.shape[1]),
+                             np.int16 if small else np.float32)
+        self.cross = np.empty(self.prod.shape, np.float32)
+        self.aa = np.empty((chunk + self.n, Hk), np.float32)
+        self.plane = np.empty((chunk + self.n, Hk), np.float32)
+
+    def planes(self, c0: int, c1: int) -> Iterator[tuple[int, int, int, np.ndarray]]:
+        """For every disparity d, the costs of the sheared columns c0 .. c1 - 1 (c = 1 + x -
+        d // 2, 1 .. cols) that have a match: (d, x0, x1, costs), float32 (x1 - x0, rows
+        kept) of the left columns x0 .. x1 - 1 (x >= d, x < cols), valid until the next."""
+        small = self.L16 is not None
+        L, R = (self.L16, self.R16) if small else (self.L, self.R)
+        W, h, D, keep, ksize = self.W, self.h, self.D, self.keep, self.ksize
+        bL, nL, bR, aR = self.bL, self.nL, self.bR, self.aR
+        prod, cross, aa, plane, ones = self.prod, self.cross, self.aa, self.plane, self.ones
+        width = c1 - c0
+        reflect = cv2.BORDER_REFLECT
+        if c0 > D // 2 + h + 1 and c1 + D // 2 + h <= W + 1:
+            # Away from the borders: every disparity has all its columns, none cut.
+            span = width + 2 * h
+            p_in, c_in = prod[:span], cross[:span]
+            c_mid = c_in[h: h + width, keep]
+            a_out, out = aa[:width], plane[:width]
+            for d in range(D + 1):
+                xs = c0 - 1 + (d >> 1)                  # x of the chunk's first column
+                lo, r0 = xs - h, xs - d
+                cv2.multiply(L[lo: lo + span], R[lo - d: lo - d + span], dst=p_in)
+                if small:
+                    cv2.boxFilter(p_in, cv2.CV_32F, ksize, dst=c_in, normalize=False,
+                                  borderType=reflect)
+                else:
+                    cv2.sepFilter2D(p_in, -1, ones, ones, dst=c_in, borderType=reflect)
+                cv2.multiply(bL[xs: xs + width], bR[r0: r0 + width], dst=out)
+                cv2.multiply(nL[xs: xs + width], aR[r0: r0 + width], dst=a_out)
+                cv2.accumulateProduct(a_out, c_mid, out)
+                yield d, xs, xs + width, out
+            return
+        for d in range(D + 1):
+            k = d >> 1
+            xs = max(c0 - 1 + k, d)                    # first column with a right pixel
+            xe = min(c1 - 1 + k, W)
+            if xs >= xe:
+                continue
+            lo, hi = max(xs - h, d), min(xe + h, W)   # products the windows need
+            n_in, n_out = hi - lo, xe - xs
             cv2.multiply(L[lo:hi], R[lo - d: hi - d], dst=prod[:n_in])
-            cv2.boxFilter(prod[:n_in], -1, ksize, dst=cross[:n_in],
-                          borderType=cv2.BORDER_REFLECT)
-            out = S[p, xs - k: x1 - k, k]              # (n_out, Hk) view
-            cv2.multiply(bL[xs:x1], bR[xs - d: x1 - d], dst=out)
-            cv2.multiply(nL[xs:x1], aR[xs - d: x1 - d], dst=aa[:n_out])
-            cv2.accumulateProduct(aa[:n_out], cross[xs - lo: x1 - lo, keep], out)
-            out[: max(d + h - xs, 0)] = 0.0            # right window beyond the left border
-            out[max(W - h - xs, 0):] = 0.0             # left window beyond the right border
-    return padded, sL[:, keep]
+            if small:
+                cv2.boxFilter(prod[:n_in], cv2.CV_32F, ksize, dst=cross[:n_in],
+                              normalize=False, borderType=reflect)
+            else:
+                cv2.sepFilter2D(prod[:n_in], -1, ones, ones, dst=cross[:n_in],
+                                borderType=reflect)
+            out = plane[:n_out]
+            cv2.multiply(bL[xs:xe], bR[xs - d: xe - d], dst=out)
+            cv2.multiply(nL[xs:xe], aR[xs - d: xe - d], dst=aa[:n_out])
+            cv2.accumulateProduct(aa[:n_out], cross[xs - lo: xe - lo, keep], out)
+            if d + h > xs:
+                out[: d + h - xs] = 0.0                # right window beyond the left border
+            if W - h < xe:
+                out[max(W - h - xs, 0):] = 0.0         # left window beyond the right border
+            yield d, xs, xe, out
 
 
 def correlation(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int = 5,
@@ -194,19 +284,38 @@ def correlation(left: ArrayLike, right: ArrayLike, max_disparity: int, window: i
     float32 (max_disparity + 1, rows, cols), ``C[d, row, x]`` between the left window at
     (row, x) and the right window at (row, x - d); NaN where x < d; 0 where a window is flat
     (std < ``min_texture``) or cut by the image border (the left window beyond the right
-    edge, the right window beyond the left edge)."""
-    lt, rt = _check(left, right, max_disparity, window)
-    H, W = lt.shape
-    padded, _ = _costs(lt, rt, slice(None), max_disparity, window, min_texture)
-    S = padded[:, 1: W + 1, 1: max_disparity // 2 + 2]
+    edge, the right window beyond the left edge). :func:`disparity` uses it rounded to
+    1 / 16384 (and coarser in its dynamic programming)."""
+    lt, rt, small = _check(left, right, max_disparity, window)
+    W, H = lt.shape
+    costs = _Costs(lt, rt, slice(None), max_disparity, window, min_texture, _chunk(W, H),
+                   small)
     out = np.full((max_disparity + 1, H, W), np.nan, np.float32)
-    for d in range(max_disparity + 1):
-        p, k = d & 1, d >> 1
-        out[d, :, d:] = -S[p, d - k: W - k, k].T
+    for c0 in range(1, W + 1, costs.width):
+        for d, x0, x1, cost in costs.planes(c0, min(c0 + costs.width, W + 1)):
+            out[d, :, x0:x1] = -cost.T
     return out
 
 
-def _dynamic_programming(S: np.ndarray, max_disparity: int, occ: float
+def _chunk(cols: int, rows: int) -> int:
+    """Sheared columns per chunk of costs: their int16 costs (:func:`_dynamic_programming`)
+    stay in cache until the dynamic programming has read them."""
+    return max(8, min(cols, _CHUNK_BYTES // (4 * rows)))
+
+
+def _dp_shift(max_disparity: int, occ: float) -> int:
+    """Right shift from the kept costs (units of 1 / _COST_SCALE) to the int16 units of the
+    dynamic programming: as fine as its values allow (:func:`_dynamic_programming`), 1 / 512
+    at most."""
+    grow = max(1.0, occ)                      # the most a value grows in a step [cost 1]
+    span = max(max_disparity * occ + (_RENORM + 6) * grow, max_disparity / 2 + 3)
+    shift = 5
+    while shift < 14 and span * (_COST_SCALE / 2 ** shift) > 32000:
+        shift += 1
+    return shift
+
+
+def _dynamic_programming(costs: _Costs, occ: float
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimum-cost paths through the matching space of every row at once.
 
@@ -214,155 +323,309 @@ def _dynamic_programming(S: np.ndarray, max_disparity: int, occ: float
     coordinates t = i + j and d = i - j; a match steps t by 2 at constant d, a skipped left
     (right) pixel steps t by 1 and d by +1 (-1). Values are kept as ``cost - t / 2``: a
     match then adds S = -C, a skip ``occ - 1/2`` (nothing at the default 0.5). Paths start
-    free at any (i, 0). Returns
-    the per-node choices ``match`` and ``skip_left`` (bool (2W + 1, n, rows): arrived by a
-    match; else by a left skip; else by a right skip) and the path costs ``end`` (W + 1,
-    rows) of the nodes (W, j).
+    free at any (i, 0). The costs are computed chunk by chunk as the paths advance and kept
+    as int16 in units of 1 / _COST_SCALE; the paths add them in coarser int16 units
+    (:func:`_dp_shift`: 1 / 512 while max_disparity * occ <= 40), the values of a row
+    shifted by their minimum every _RENORM steps (they then span at most about
+    max_disparity * occ, and are held below a bound besides; a node outside the matching
+    space, never read by one inside, may hold anything). Returns the per-node choices
+    (uint8 (2, 2W + 1, n, rows): ``[0]`` arrived by a match (0/1); else ``[1]`` by a left
+    skip (0/1), else by a right skip; :data:`_STOP` in ``[1]`` at t = 0, where the read-out
+    ends), each row's cheapest path end j (int (rows,), the node (W, j)), and the kept
+    costs: int16 (2, W + 2, n + 2, rows),
+    ``[d % 2, 1 + x - d // 2, 1 + d // 2, row]`` the cost of left (row, x) at d,
+    :data:`_COST_INF` where x < d, x >= cols, d > max_disparity, and in the pads around the
+    columns and disparities.
     """
-    W, n, H = S.shape[1] - 2, S.shape[2] - 2, S.shape[3]
-    D = max_disparity
+    W, n, H, D = costs.W, costs.n, costs.rows, costs.D
     sizes = (D // 2 + 1, (D + 1) // 2)       # states of even and odd d
     T = 2 * W
-    match, _ = _scratch("match", (T + 1, n, H), bool)
-    skip_left, _ = _scratch("skip_left", (T + 1, n, H), bool)
-    match[0] = False                          # the read-out rests at (0, 0)
-    skip_left[0] = False
-    end = np.full((W + 1, H), _INF, np.float32)
-    # Node values of the last two t, padded by one inf entry either side in d.
-    vals = [np.full((n + 2, H), _INF, np.float32) for _ in range(2)]
-    spare = np.full((n + 2, H), _INF, np.float32)
-    vals[0][1] = 0.0                          # t = 0, d = 0
-    hv = np.empty((n, H), np.float32)
-    diag = np.empty((n, H), np.float32)
-    skip = np.float32(occ - 0.5)
-    half = np.float32(0.5)
-    for t in range(1, T + 1):
-        p = t & 1
-        m = sizes[p]
-        older, prev = vals[p], vals[1 - p]    # t - 2 (same parity), t - 1
-        first = prev[p: p + m]                # d - 1
-        second = prev[p + 1: p + 1 + m]       # d + 1
-        np.minimum(first, second, out=hv[:m])
-        np.less_equal(first, second, out=skip_left[t, :m])
-        if skip:
-            hv[:m] += skip
-        np.add(older[1: 1 + m], S[p, (t + p) // 2, 1: 1 + m], out=diag[:m])
-        np.less_equal(diag[:m], hv[:m], out=match[t, :m])
-        new = spare                           # held t - 3: reset its tail
-        new[1 + m:] = _INF
-        np.minimum(diag[:m], hv[:m], out=new[1: 1 + m])
-        if t <= D:                            # free start at (i = t, j = 0): a left skip
-            new[1 + t // 2] = -half * t       # back to (0, 0) in the read-out
-            match[t, t // 2] = False
-            skip_left[t, t // 2] = True
-        if t >= W and T - t <= D:             # node (i = W, j = t - W)
-            np.add(new[1 + (T - t) // 2], half * t, out=end[t - W])
-        spare = older
-        vals[p] = new
-    return match, skip_left, end
+    choices, _ = _scratch("choices", (2, T + 1, n, H), np.uint8)
+    match = choices[0].view(bool)
+    skip_left = choices[1].view(bool)
+    choices[0, 0] = 0                         # the read-out rests at t = 0
+    choices[1, 0] = _STOP
+    kept, fresh = _scratch("costs16", (2, W + 2, n + 2, H), np.int16, tag=D)
+    if fresh:                                 # never written: no match there
+        kept.fill(_COST_INF)
+    shift = _dp_shift(D, occ)
+    unit = int(_COST_SCALE) >> shift          # a cost of 1 in the int16 units
+    half = unit // 2
+    skip = np.int16(round(unit * (occ - 0.5)))
+    limit = np.int16(32767 - (_RENORM + 3) * unit * max(1.0, occ))
+    end, _ = _scratch("end", (W + 1, H), np.int64)
+    offset = np.zeros(H, np.int64)            # each row's shift of its values so far
+    # Node values of the last three t (the oldest is overwritten), padded by one inf entry
+    # either side in d, and their views for each parity.
+    bufs = [np.full((n + 2, H), _COST_INF, np.int16) for _ in range(3)]
+    bufs[0][1] = 0                            # t = 0, d = 0
+    first = [[b[p: p + sizes[p]] for p in (0, 1)] for b in bufs]          # d - 1
+    second = [[b[p + 1: p + 1 + sizes[p]] for p in (0, 1)] for b in bufs]  # d + 1
+    mid = [[b[1: 1 + sizes[p]] for p in (0, 1)] for b in bufs]            # d
+    tail = [[b[1 + sizes[p]:] for p in (0, 1)] for b in bufs]
+    reset = sizes[0] != sizes[1]              # a buffer's parity changes: clear the tail
+    hv = [np.empty((sizes[p], H), np.int16) for p in (0, 1)]
+    diag = [np.empty((sizes[p], H), np.int16) for p in (0, 1)]
+    step = [np.empty((sizes[p], H), np.int16) for p in (0, 1)]
+    matches = [match[:, :sizes[p]] for p in (0, 1)]
+    skips = [skip_left[:, :sizes[p]] for p in (0, 1)]
+    blocks = [kept[p, :, 1: 1 + sizes[p]] for p in (0, 1)]
+    scale = _COST_SCALE
+    minimum, less_equal, add, right_shift = np.minimum, np.less_equal, np.add, np.right_shift
+    vals = [0, 1]                             # buffers of t - 2 and t - 1 by parity
+    spare = 2
+    t = 0
+    for c0 in range(1, W + 1, costs.width):
+        c1 = min(c0 + costs.width, W + 1)
+        for d, x0, x1, cost in costs.planes(c0, c1):
+            k = d >> 1
+            cv2.multiply(cost, scale, dst=kept[d & 1, x0 - k + 1: x1 - k + 1, 1 + k],
+                         dtype=cv2.CV_16S)
+        for c in range(c0, c1):
+            for p in (1, 0):                  # t = 2 c - 1 (odd d), then 2 c (even d)
+                t += 1
+                older, prev, new = vals[p], vals[1 - p], spare   # t - 2, t - 1, t
+                h_p, g_p, s_p = hv[p], diag[p], step[p]
+                f_p, n_p = first[prev][p], second[prev][p]
+                minimum(f_p, n_p, out=h_p)
+                less_equal(f_p, n_p, out=skips[p][t])
+                if skip:
+                    h_p += skip
+                right_shift(blocks[p][c], shift, out=s_p)
+                add(mid[older][p], s_p, out=g_p)
+                less_equal(g_p, h_p, out=matches[p][t])
+                if reset:
+                    tail[new][p][...] = _COST_INF
+                minimum(g_p, h_p, out=mid[new][p])
+                if t <= D:                            # free start at (i = t, j = 0): a left
+                    bufs[new][1 + t // 2] = -half * t  # skip back to (0, 0) in the read-out
+                    match[t, t // 2] = False
+                    skip_left[t, t // 2] = True
+                elif t % _RENORM == 0:                # shift the values of each row
+                    valid = mid[new][p][: max(1, (T - t - p) // 2 + 1)]   # i <= W
+                    low = valid.min(axis=0)
+                    for b in (mid[new][p], mid[prev][1 - p]):
+                        b -= low
+                        minimum(b, limit, out=b)       # (a bound the values keep to)
+                    offset += low
+                if t >= W and T - t <= D:             # node (i = W, j = t - W)
+                    add(bufs[new][1 + (T - t) // 2], offset, out=end[t - W])
+                    end[t - W] += half * t
+                spare = older
+                vals[p] = new
+    lowest = max(W - D, 0)                    # nodes (W, j) with d = W - j <= max_disparity
+    return choices, lowest + np.argmin(end[lowest:], axis=0), kept
 
 
-# Read-out moves by code = match + 2 skip_left + 4 active: steps of t and d back along the path.
-_DT = np.array([0, 0, 0, 0, 1, 2, 1, 2], np.int64)
-_DD = np.array([0, 0, 0, 0, 1, 0, -1, 0], np.int64)
+# The read-out (:func:`_backtrack`) reads the two choices of a node as one uint16 (match +
+# 256 skip_left) and adds 512 when d is odd: bit 0 match, bit 8 left skip, bit 9 odd d, bit
+# 10 the end of the path (_STOP in the skip plane at t = 0).
+_STOP = 4
+_CODES = 2048
 
 
-def _backtrack(match: np.ndarray, skip_left: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """Integer disparity of every left pixel on the rows' best paths, transposed: int64
-    (cols, rows), -1 where the path skips the pixel."""
-    T1, n, H = match.shape
+def _moves() -> tuple[np.ndarray, ...]:
+    """Per read-out code: the steps back in t, d and k = d // 2, whether the node was
+    reached by a match, whether by a left pixel's step (a match or a left skip), and the
+    parity term of the node stepped to."""
+    code = np.arange(_CODES)
+    m, s, odd, stop = code & 1, (code >> 8) & 1, (code >> 9) & 1, (code >> 10) & 1
+    go = 1 - stop
+    dt = go * np.where(m, 2, 1)
+    dd = go * np.where(m, 0, np.where(s, -1, 1))   # left skip from d - 1, right from d + 1
+    dk = (odd + dd) >> 1                            # (d + dd) // 2 - d // 2
+    return (dt.astype(np.int64), dd.astype(np.int16), dk.astype(np.int64),
+            (go & m).astype(bool), (go & (m | s)).astype(bool),
+            (512 * ((odd + dd) & 1)).astype(np.uint16))
+
+
+_DT, _DD, _DK, _IS_MATCH, _LEFT, _ODD = _moves()
+
+
+def _backtrack(choices: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Integer disparity of every left pixel on the rows' best paths (ending at the nodes
+    (W, j)), transposed: int16 (cols, rows), -1 where the path skips the pixel; kept per
+    thread (valid until the next call).
+
+    Each step reads both choices of every row's node with one gather (the node's index in
+    the match plane and in the skip plane, side by side) and steps the index back by a
+    table lookup; the disparities are then read off the recorded codes all at once."""
+    _, T1, n, H = choices.shape
     W = (T1 - 1) // 2
-    out = np.full((W + 1) * H, -1, np.int64)  # row 0 is a sink for the node (0, 0)
-    j = np.argmin(end, axis=0)
-    t = (W + j).astype(np.int64)
-    d = (W - j).astype(np.int64)
-    rows = np.arange(H, dtype=np.int64)
     nH = n * H
-    mflat = match.reshape(-1).view(np.uint8)
-    sflat = skip_left.reshape(-1).view(np.uint8)
-    for _ in range(T1):
-        active = t > 0
-        if not active.any():
+    plane = T1 * nH
+    t0 = W + j                                # the best end node (W, j)
+    d0 = W - j
+    rows = np.arange(H, dtype=np.int64)
+    idx = np.empty((H, 2), np.int64)          # flat indices of the match and skip choices
+    idx[:, 0] = t0 * nH + (d0 >> 1) * H + rows
+    idx[:, 1] = idx[:, 0] + plane
+    odd = (d0 & 1) * 512                      # the code's parity term
+    step = np.repeat(_DT * nH - _DK * H, 2).reshape(-1, 2)   # flat index steps back
+    parity = _ODD.astype(np.int64)
+    flat = choices.reshape(-1)
+    codes, _ = _scratch("codes", (T1, H), np.uint16)
+    pairs = codes.view(np.uint8).reshape(T1, H, 2)
+    code = np.empty(H, np.int64)              # (lookups are fastest with intp indices)
+    for s in range(T1):
+        flat.take(idx, out=pairs[s])          # match + 256 skip_left, as uint16
+        np.add(codes[s], odd, out=code)
+        idx -= step.take(code, axis=0)
+        parity.take(code, out=odd)
+        if s % 32 == 31 and (codes[s] >= 256 * _STOP).all():
             break
-        idx = t * nH
-        idx += (d >> 1) * H
-        idx += rows
-        is_match = mflat.take(idx)
-        code = is_match + 2 * sflat.take(idx) + 4 * active.view(np.uint8)
-        np.put(out, ((t + d) >> 1) * H + rows, np.where(is_match, d, -1))
-        t -= _DT.take(code)
-        d += _DD.take(code)
-    return out.reshape(W + 1, H)[1:]
+    # Back along each row's path from its end, every left pixel is passed once, from x =
+    # W - 1 down to 0: by a match (its disparity) or a left skip (-1). In bands of rows.
+    out, _ = _scratch("steps", (W, H), np.int16)
+    band = max(1, _POST_ELEMENTS // (s + 1))
+    for r0 in range(0, H, band):
+        r1 = min(r0 + band, H)
+        both = np.ascontiguousarray(codes[: s + 1, r0:r1].T)   # (rows, steps)
+        dd = _DD.take(both)
+        d = np.cumsum(dd, axis=1, dtype=np.int16)
+        d -= dd                                                 # d of each step's node
+        d += d0[r0:r1, None].astype(np.int16)
+        seen = np.where(_IS_MATCH.take(both), d, np.int16(-1))[_LEFT.take(both)]
+        out[:, r0:r1] = seen.reshape(r1 - r0, W)[:, ::-1].T
+    return out
 
 
-def _fill_steps(steps: np.ndarray, S: np.ndarray) -> None:
+def _lookups(shape: tuple[int, ...], max_disparity: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices into kept costs of this shape (:func:`_dynamic_programming`): the base
+    index of every left pixel (x, row), int32 (cols, rows), and per disparity d = 0 ..
+    max_disparity the offsets from it to the cost at (x, d) and to the corner of the 2 x 2
+    block of the other parity's costs that holds (x - 1, d - 1), (x, d + 1) (next in d) and
+    (x, d - 1), (x + 1, d + 1) (next column): int32 (2, max_disparity + 1). Disparities -1
+    and max_disparity + 1 land on inf entries."""
+    store = _SCRATCH.__dict__.setdefault("lookups", {})
+    key = (shape, max_disparity)
+    if key not in store:
+        _, W2, n2, H = shape
+        d = np.arange(max_disparity + 1)
+        k, odd = d >> 1, d & 1
+        at = odd * (W2 * n2 * H) + k * ((1 - n2) * H)             # (x, d) from the base
+        corner = np.where(odd, -(k + 1) * (n2 * H) + k * H,        # even d: the odd plane
+                          W2 * n2 * H - k * (n2 * H) + (k - 1) * H)
+        x = np.arange(1, W2 - 1)[:, None]
+        base = x * (n2 * H) + (H + np.arange(H))
+        store.clear()
+        store[key] = (base.astype(np.int32), np.stack([at, corner]).astype(np.int32))
+    return store[key]
+
+
+def _fill_steps(steps: np.ndarray, S: np.ndarray, base: np.ndarray, at: np.ndarray) -> None:
     """Single skipped left pixels between matches at d and d + 1 (the staircase a slanted
     surface leaves) take the cheaper of the two, in place (transposed (cols, rows))."""
     a, b, c = steps[:-2], steps[1:-1], steps[2:]
-    x, r = np.nonzero((b < 0) & (a >= 0) & (c == a + 1))
+    hit = c == a + 1
+    hit &= b < 0
+    hit &= a >= 0
+    x, r = np.nonzero(hit)
     if x.size == 0:
         return
     d0 = a[x, r]
     x += 1
-    flat = S.reshape(-1)
-    lower = (flat.take(_index(S, x, d0, r)) <= flat.take(_index(S, x, d0 + 1, r))) | (x < d0 + 1)
+    i = base[x, r]
+    flat = S.reshape(-1)                      # int16: the comparison needs no scaling
+    lower = (flat.take(i + at.take(d0)) <= flat.take(i + at.take(d0 + 1))) | (x < d0 + 1)
     steps[x, r] = np.where(lower, d0, d0 + 1)
 
 
-def _index(S: np.ndarray, x: np.ndarray, d: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Flat indices into the padded costs S of left columns ``x``, disparities ``d`` (-2 ..
-    max_disparity + 2), rows ``r``."""
-    _, W2, n2, H = S.shape
-    k = d >> 1
-    return (((d & 1) * W2 + x - k + 1) * n2 + k + 1) * H + r
-
-
-def _offsets(S: np.ndarray, dx: int, dd: int) -> tuple[int, int]:
-    """Flat index steps from (x, d) to (x + dx, d + dd) in S, for even and for odd d."""
-    _, W2, n2, H = S.shape
-    steps = []
-    for p in (0, 1):
-        dk = (p + dd) >> 1
-        steps.append((((p + dd) & 1) - p) * W2 * n2 * H + (dx - dk) * n2 * H + dk * H)
-    return steps[0], steps[1]
-
-
 def _vertex(cm: np.ndarray, c0: np.ndarray, cp: np.ndarray) -> np.ndarray:
-    """Offset in [-0.5, 0.5] of the parabola's vertex through (-1, cm), (0, c0), (1, cp)."""
-    with np.errstate(invalid="ignore"):
-        den = cm - 2.0 * c0 + cp
-        num = cm - cp
-        good = np.isfinite(den) & (den > 0)
+    """Offset in [-0.5, 0.5] of the parabola's vertex through (-1, cm), (0, c0), (1, cp),
+    of kept (int16) costs; 0 where cm or cp is inf or the parabola is not convex."""
+    den = np.add(cm, cp, dtype=np.int32)
+    den -= c0
+    den -= c0
+    num = np.subtract(cm, cp, dtype=np.int32)
+    good = den > 0
+    good &= np.maximum(cm, cp) < _COST_INF
     off = np.zeros(den.shape, np.float32)
-    np.divide(num, 2.0 * den, out=off, where=good)
-    return np.clip(off, -0.5, 0.5)
+    np.divide(num, den, out=off, where=good, dtype=np.float32)
+    off *= np.float32(0.5)
+    return np.clip(off, -0.5, 0.5, out=off)
 
 
-def _refine(S: np.ndarray, idx0: np.ndarray, d: np.ndarray, c0: np.ndarray, parity: int,
-            right_side: bool) -> np.ndarray:
-    """Sub-pixel disparities: the vertex of the parabola through the costs at d - 1, d, d + 1
-    of left pixels at flat cost indices ``idx0`` with integer disparities ``d`` (all of one
-    ``parity``) and costs ``c0``; ``right_side``: of their right pixels x - d, the left window
-    moving against the fixed right one."""
+def _subpixel(S: np.ndarray, steps: np.ndarray, max_disparity: int, tolerance: float
+              ) -> np.ndarray:
+    """Sub-pixel disparities along the paths, left-right checked: the vertex of the parabola
+    through the costs at d - 1, d, d + 1 of every matched left pixel (x, row), and from its
+    right pixel's side (x - d: the left window moving against the fixed right one, costs at
+    (x - 1, d - 1), (x, d), (x + 1, d + 1)), then :func:`left_right_check` of the two.
+    ``steps``: the paths' integer disparities (:func:`_backtrack`), filled in place
+    (:func:`_fill_steps`); the right image's map holds the path's matches only (a filled
+    pixel's right pixel has one). Returns float32 (cols, rows), NaN where not matched or
+    the check fails. Works on chunks of columns, whose arrays stay in cache."""
+    W, H = steps.shape
+    n2 = S.shape[2]
+    base, at = _lookups(S.shape, max_disparity)
+    on_path = steps >= 0
+    _fill_steps(steps, S, base, at[0])
     flat = S.reshape(-1)
+    nan = np.float32(np.nan)
+    d_left = np.empty((W, H), np.float32)
+    d_right = np.full(W * H + 1, nan, np.float32)          # the last entry: a sink
+    positions = _positions(W, H)
+    width = max(1, _POST_ELEMENTS // H)
+    for x0 in range(0, W, width):
+        x1 = min(x0 + width, W)
+        d = np.maximum(steps[x0:x1], 0)
+        b = base[x0:x1]
+        i = at[0].take(d)
+        i += b
+        c0 = flat.take(i)
+        at[1].take(d, out=i)
+        i += b
+        rm = flat.take(i)                     # (x - 1, d - 1)
+        i += H
+        cp = flat.take(i)                     # (x, d + 1)
+        i += (n2 - 1) * H
+        cm = flat.take(i)                     # (x, d - 1)
+        i += H
+        rp = flat.take(i)                     # (x + 1, d + 1)
+        left = d_left[x0:x1]
+        np.add(_vertex(cm, c0, cp), d, out=left)
+        left[steps[x0:x1] < 0] = nan
+        np.multiply(d, np.int32(-H), out=i)
+        i += positions[x0:x1]                 # the right pixel x - d
+        i[~on_path[x0:x1]] = W * H
+        right = _vertex(rm, c0, rp)
+        right += d
+        np.put(d_right, i, right)
+    d_right = d_right[:-1].reshape(W, H)
+    out = np.empty((W, H), np.float32)
+    for x0 in range(0, W, width):
+        x1 = min(x0 + width, W)
+        out[x0:x1] = _left_right_t(d_left[x0:x1], d_right, tolerance, x0)
+    return out
 
-    def cost(delta: int) -> np.ndarray:
-        step = _offsets(S, delta if right_side else 0, delta)[parity]
-        return flat.take(idx0 + step)
 
-    return (d + _vertex(cost(-1), c0, cost(1))).astype(np.float32)
+def _positions(W: int, H: int) -> np.ndarray:
+    """Flat positions 0 .. W H - 1 of a (W, H) array, int32 (W, H), kept per thread."""
+    a, fresh = _scratch("positions", (W, H), np.int32)
+    if fresh:
+        a.reshape(-1)[:] = np.arange(W * H, dtype=np.int32)
+    return a
 
 
-def _left_right_t(d_left: np.ndarray, d_right: np.ndarray, tolerance: float) -> np.ndarray:
-    """:func:`left_right_check` on transposed (cols, rows) maps."""
-    W, H = d_left.shape
+def _left_right_t(d_left: np.ndarray, d_right: np.ndarray, tolerance: float, x0: int = 0
+                  ) -> np.ndarray:
+    """:func:`left_right_check` on transposed (cols, rows) maps; ``d_left`` may be the
+    columns from ``x0`` on."""
+    W, H = d_right.shape
     with np.errstate(invalid="ignore"):
-        xr = np.rint(np.arange(W, dtype=np.float32)[:, None] - d_left)
-        inside = np.isfinite(xr) & (xr >= 0) & (xr < W)
-        xi = np.where(inside, xr, 0).astype(np.intp)
-        back = d_right.reshape(-1).take(xi * H + np.arange(H))
-        keep = inside & (np.abs(back - d_left) <= tolerance)
-    return np.where(keep, d_left, np.float32(np.nan))
+        xr = np.rint(np.arange(x0, x0 + d_left.shape[0], dtype=np.float32)[:, None] - d_left)
+        inside = xr >= 0                      # (NaN: False)
+        inside &= xr < W
+        xr[~inside] = 0
+        xi = xr.astype(np.int32)
+        xi *= np.int32(H)
+        xi += np.arange(H, dtype=np.int32)
+        back = d_right.reshape(-1).take(xi)
+        back -= d_left
+        np.abs(back, out=back)
+        inside &= back <= tolerance
+    return np.where(inside, d_left, np.float32(np.nan))
 
 
 def left_right_check(d_left: ArrayLike, d_right: ArrayLike, tolerance: float = 1.0
@@ -389,54 +652,54 @@ def _edge_mask_t(disp: np.ndarray, margin: int) -> np.ndarray:
     if margin <= 0:
         return mask
     valid = np.isfinite(disp)
-    last = np.maximum.accumulate(np.where(valid, np.arange(W)[:, None], -1), axis=0)
-    prev = np.full((W, H), -1, np.intp)
-    prev[1:] = last[:-1]                      # the last valid column before x
-    has_prev = valid & (prev >= 0)
-    before = disp.reshape(-1).take(np.maximum(prev, 0) * H + np.arange(H))
+    last, _ = _scratch("last", (W, H), np.int32)
+    np.copyto(last, -1)
+    np.copyto(last, np.arange(W, dtype=np.int32)[:, None], where=valid)
+    np.maximum.accumulate(last, axis=0, out=last)   # the last valid column up to x
+    prev = last[:-1]                                 # ... before x, for x >= 1
+    idx, _ = _scratch("edge_index", (W - 1, H), np.int32)
+    np.maximum(prev, 0, out=idx)
+    idx *= np.int32(H)
+    idx += np.arange(H, dtype=np.int32)
+    step, _ = _scratch("edge_step", (W - 1, H), np.float32)
+    disp.reshape(-1).take(idx, out=step)
     with np.errstate(invalid="ignore"):
-        step = np.where(has_prev, disp - before, 0.0)
-    rise_x, rise_r = np.nonzero(step >= _EDGE_JUMP_PX)   # near side from x on
-    fall_x, fall_r = np.nonzero(step <= -_EDGE_JUMP_PX)  # near side up to prev[x]
-    fall_end = prev[fall_x, fall_r]
+        np.subtract(disp[1:], step, out=step)
+        rise = step >= _EDGE_JUMP_PX                 # near side from x on
+        fall = step <= -_EDGE_JUMP_PX                # near side up to prev[x]
+    has_prev = prev >= 0
+    rise &= has_prev
+    fall &= has_prev
     for k in range(margin):
-        mask[np.minimum(rise_x + k, W - 1), rise_r] = True
-        mask[np.maximum(fall_end - k, 0), fall_r] = True
-    mask[prev[rise_x, rise_r], rise_r] = True            # far side, first pixel
-    mask[fall_x, fall_r] = True
-    return mask & valid
+        mask[1 + k:] |= rise[: W - 1 - k]
+    mask[1:] |= fall                                 # far side, first pixel
+    x, r = np.nonzero(rise)
+    mask[prev[x, r], r] = True                       # far side, first pixel
+    x, r = np.nonzero(fall)
+    end = prev[x, r]
+    for k in range(margin):
+        mask[np.maximum(end - k, 0), r] = True
+    mask &= valid
+    return mask
 
 
-def _disparity_rows(lt: np.ndarray, rt: np.ndarray, r0: int, r1: int, max_disparity: int,
-                    window: int, occlusion_cost: float, min_texture: float,
-                    lr_tolerance: float, edge_margin: int) -> np.ndarray:
-    """:func:`disparity` of the rows r0 .. r1 - 1, transposed (cols, r1 - r0)."""
-    H, W = lt.shape
+def _disparity_rows(lt: np.ndarray, rt: np.ndarray, small: bool, r0: int, r1: int,
+                    max_disparity: int, window: int, occlusion_cost: float,
+                    min_texture: float, lr_tolerance: float, edge_margin: int) -> np.ndarray:
+    """:func:`disparity` of the rows r0 .. r1 - 1 of the transposed pair (:func:`_check`),
+    transposed (cols, r1 - r0)."""
+    W, H = lt.shape
     h = window // 2
     a0, a1 = max(r0 - h, 0), min(r1 + h, H)
-    keep = slice(r0 - a0, r1 - a0)
-    S, sigma = _costs(lt[a0:a1], rt[a0:a1], keep, max_disparity, window, min_texture)
-    match, skip_left, end = _dynamic_programming(S, max_disparity, occlusion_cost)
-    steps = _backtrack(match, skip_left, end)
-    _fill_steps(steps, S)
-    Hk = r1 - r0
-    d_left = np.full((W, Hk), np.nan, np.float32)
-    d_right = np.full((W, Hk), np.nan, np.float32)
-    every = steps.reshape(-1)
-    cut = []
-    for parity in (0, 1):                     # neighbours' index steps depend on d's parity
-        flat = np.flatnonzero((every >= 0) & ((every & 1) == parity))
-        x, r = np.divmod(flat, Hk)
-        d = every[flat]
-        idx0 = _index(S, x, d, r)
-        c0 = S.reshape(-1).take(idx0)
-        d_left.reshape(-1)[flat] = _refine(S, idx0, d, c0, parity, right_side=False)
-        d_right.reshape(-1)[flat - d * Hk] = _refine(S, idx0, d, c0, parity, right_side=True)
-        cut.append(flat[x - d < h])           # right window cut by the left border
-    out = _left_right_t(d_left, d_right, lr_tolerance)
-    out[sigma < min_texture] = np.nan         # flat left window
-    out[W - h:] = np.nan                      # left window cut by the right border
-    out.reshape(-1)[np.concatenate(cut)] = np.nan
+    costs = _Costs(lt[:, a0:a1], rt[:, a0:a1], slice(r0 - a0, r1 - a0), max_disparity,
+                   window, min_texture, _chunk(W, r1 - r0), small)
+    choices, ends, S = _dynamic_programming(costs, occlusion_cost)
+    steps = _backtrack(choices, ends)
+    out = _subpixel(S, steps, max_disparity, lr_tolerance)
+    drop = costs.sigma < min_texture                           # flat left window
+    drop[W - h:] = True                                        # left window cut by the
+    drop |= steps > np.arange(-h, W - h, dtype=np.int16)[:, None]   # right border, the
+    out[drop] = np.nan                                         # right one by the left border
     out[_edge_mask_t(out, edge_margin)] = np.nan
     return out
 
@@ -467,13 +730,15 @@ def disparity(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int
     8-bit images; scale it for float images in other units). ``lr_tolerance`` [px]: the
     left-right check (inf: none). ``edge_margin`` [px]: pixels NaN on the near side of depth
     edges (and one on the far side; 0: none). ``workers``: threads, each matching a band of
-    rows (the result does not depend on it; it helps only where cores are free).
+    rows (the result does not depend on it). The matching is many short numpy and OpenCV
+    calls with Python in between, which threads take turns at: more than one has been
+    slower on two cores (bench/stereo.py).
 
     Returns float32 (rows, cols), NaN where no match is trusted: occluded or beyond the right
     image, flat windows, the last window // 2 columns, a failed left-right check, edge
     margins.
     """
-    lt, rt = _check(left, right, max_disparity, window)
+    lt, rt, small = _check(left, right, max_disparity, window)
     if not (math.isfinite(occlusion_cost) and occlusion_cost > 0):
         raise ValueError(f"occlusion_cost must be > 0, got {occlusion_cost}")
     if not (math.isfinite(min_texture) and min_texture >= 0):
@@ -484,16 +749,16 @@ def disparity(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int
         raise ValueError(f"edge_margin must be an integer >= 0, got {edge_margin}")
     if int(workers) != workers or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers}")
-    H = lt.shape[0]
+    H = lt.shape[1]
     bands = max(1, min(int(workers), H // _MIN_STRIP_ROWS))
     bounds = [round(H * i / bands) for i in range(bands + 1)]
     args = (max_disparity, int(window), float(occlusion_cost), float(min_texture),
             float(lr_tolerance), int(edge_margin))
     if bands == 1:
-        parts = [_disparity_rows(lt, rt, 0, H, *args)]
-    else:
-        parts = list(_pool(bands).map(
-            lambda i: _disparity_rows(lt, rt, bounds[i], bounds[i + 1], *args), range(bands)))
+        return np.ascontiguousarray(_disparity_rows(lt, rt, small, 0, H, *args).T)
+    parts = list(_pool(bands).map(
+        lambda i: _disparity_rows(lt, rt, small, bounds[i], bounds[i + 1], *args),
+        range(bands)))
     return np.ascontiguousarray(np.concatenate(parts, axis=1).T)
 
 

@@ -116,7 +116,7 @@ def test_occluded_band_is_removed_and_the_rest_is_right() -> None:
     assert np.isnan(est[band]).mean() > 0.95
     scored = ~occluded & np.isfinite(truth)
     assert np.isfinite(est[scored]).mean() > 0.93        # density
-    # Measured: 0.09 % over 1 px, 0.06 % over 2 px, density 96.7 % (edge margins on; 0.58 %
+    # Measured: 0.08 % over 1 px, 0.06 % over 2 px, density 96.7 % (edge margins on; 0.58 %
     # and 0.53 % without); the bounds leave slack.
     assert _bad_rate(est, truth, scored, 1.0) < 0.003
     assert _bad_rate(est, truth, scored, 2.0) < 0.002
