@@ -430,27 +430,27 @@ class FakeIioDevice:
             nano = 2 * ADS7950_VREF_MV * 1_000_000_000 // (2**bits - 1)
             files["in_voltage_scale"] = f"{nano // 1_000_000_000}.{nano % 1_000_000_000:09d}\n"
             scan_type = f"{_CPU_ENDIAN}:u{bits}/16>>{12 - bits}\n"   # IIO_CPU: host order
-            for ch in self._channels:
-                files[f"buffer0/in_{ch.name}_en"] = "0\n"
-                files[f"buffer0/in_{ch.name}_index"] = f"{ch.scan_index}\n"
-                files[f"buffer0/in_{ch.name}_type"] = scan_type
-            files["buffer0/in_timestamp_en"] = "0\n"
-            files["buffer0/in_timestamp_index"] = f"{ADS7950_TIMESTAMP_INDEX}\n"
-            files["buffer0/in_timestamp_type"] = f"{_CPU_ENDIAN}:s64/64>>0\n"
+            self._scan_elements(files, scan_type, ADS7950_TIMESTAMP_INDEX)
             return files
         files["scale_available"] = f"{ADS1115_SCALE_AVAILABLE}\n"
         files["sampling_frequency_available"] = f"{' '.join(map(str, ADS1115_RATES))}\n"
-        scan_type = f"{_CPU_ENDIAN}:s{ADS1115_BITS}/16>>0\n"
         for ch in self._channels:
             files[f"in_{ch.name}_scale"] = self._scale_text(ch.name)
             files[f"in_{ch.name}_sampling_frequency"] = f"{self._rate[ch.name]}\n"
+        self._scan_elements(files, f"{_CPU_ENDIAN}:s{ADS1115_BITS}/16>>0\n",
+                            ADS1015_TIMESTAMP_INDEX)
+        return files
+
+    def _scan_elements(self, files: dict[str, str], scan_type: str, timestamp_index: int
+                       ) -> None:
+        """``buffer0/in_<ch>_{en,index,type}`` of every channel, then the timestamp's."""
+        for ch in self._channels:
             files[f"buffer0/in_{ch.name}_en"] = "0\n"
             files[f"buffer0/in_{ch.name}_index"] = f"{ch.scan_index}\n"
             files[f"buffer0/in_{ch.name}_type"] = scan_type
         files["buffer0/in_timestamp_en"] = "0\n"
-        files["buffer0/in_timestamp_index"] = f"{ADS1015_TIMESTAMP_INDEX}\n"
+        files["buffer0/in_timestamp_index"] = f"{timestamp_index}\n"
         files["buffer0/in_timestamp_type"] = f"{_CPU_ENDIAN}:s64/64>>0\n"
-        return files
 
     def _scale_text(self, channel: str) -> str:
         full_scale = ADS1115_FULL_SCALE_MV[self._pga[channel]]

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from drivers.adc.base import AdcBackend, AdcSample
+from drivers.adc.base import AdcBackend, AdcSample, ChannelScale
 from drivers.errors import DriverError, UnsupportedSetting
 from drivers.gpio import GpioLine
 from drivers.psd.position import EDGE_FRACTION, DarkCurrent, Triangulation, quality, spot_position
@@ -121,6 +121,33 @@ def interpret(sensor: PsdSensor, signal1_a: float, signal2_a: float, background_
                       receive_mono_ns)
 
 
+def known_scale(adc: AdcBackend, channel: str) -> ChannelScale:
+    """``channel``'s scale; UnsupportedSetting when the converter lacks the channel or its
+    code width is unknown (saturation could not be seen)."""
+    try:
+        scale = adc.scale(channel)
+    except ValueError as exc:
+        raise UnsupportedSetting(str(exc)) from exc
+    if scale.raw_max >= 2 ** 62:
+        raise UnsupportedSetting(f"{adc.description}: the code width of {channel} is unknown, "
+                                 "so saturation could not be seen: no position from it")
+    return scale
+
+
+def count_reading(stats: ChannelStats, reading: PsdReading) -> None:
+    """A reading in its sensor's counters: a saturated one is a bad frame, the others good
+    (no spot and off the device counted apart)."""
+    if reading.status is PsdStatus.SATURATED:
+        stats.bad_frames += 1
+        stats.extra["saturated"] += 1
+    else:
+        stats.frames += 1
+        if reading.status is PsdStatus.NO_SPOT:
+            stats.extra["no_spot"] += 1
+        elif reading.status is PsdStatus.OFF_DEVICE:
+            stats.extra["off_device"] += 1
+
+
 class PsdSession:
     """Measures every PSD on one converter in turn, ``rate_hz`` times a second."""
 
@@ -148,14 +175,7 @@ class PsdSession:
         try:
             for sensor in self.sensors:
                 for channel in (sensor.channel1, sensor.channel2):
-                    try:
-                        scale = self.adc.scale(channel)
-                    except ValueError as exc:
-                        raise UnsupportedSetting(str(exc)) from exc
-                    if scale.raw_max >= 2 ** 62:
-                        raise UnsupportedSetting(
-                            f"{self.adc.description}: the code width of {channel} is unknown, "
-                            "so saturation could not be seen: no position from it")
+                    known_scale(self.adc, channel)
                 if sensor.emitter is not None:
                     sensor.emitter.open()
                     sensor.emitter.set(False)
@@ -234,14 +254,5 @@ class PsdSession:
         reading = interpret(sensor, signal1, signal2, background, saturated,
                             sensor.emitter is not None, temperature,
                             (on1.stamp_mono_ns + on2.stamp_mono_ns) // 2, time.monotonic_ns())
-        stats = self._stats[sensor.name]
-        if reading.status is PsdStatus.SATURATED:
-            stats.bad_frames += 1
-            stats.extra["saturated"] += 1
-        else:
-            stats.frames += 1
-            if reading.status is PsdStatus.NO_SPOT:
-                stats.extra["no_spot"] += 1
-            elif reading.status is PsdStatus.OFF_DEVICE:
-                stats.extra["off_device"] += 1
+        count_reading(self._stats[sensor.name], reading)
         return reading

@@ -58,7 +58,13 @@ from typing import Protocol
 from drivers.adc.base import ChannelScale
 from drivers.adc.iio import READ_SCANS
 from drivers.errors import DeviceTimeout, DriverError, UnsupportedSetting
-from drivers.psd.psd_session import PsdReading, PsdSensor, PsdStatus, interpret
+from drivers.psd.psd_session import (
+    PsdReading,
+    PsdSensor,
+    count_reading,
+    interpret,
+    known_scale,
+)
 from drivers.session import ChannelStats, Measurement
 
 STALL_S = 0.5          # no scan for this long: ask the driver whether the buffer still runs
@@ -192,17 +198,8 @@ class PsdStreamSession:
         except ValueError as exc:
             raise UnsupportedSetting(str(exc)) from exc
         try:
-            self._scales = []
-            for channel in self.stream_channels:
-                try:
-                    scale = self.adc.scale(channel)
-                except ValueError as exc:
-                    raise UnsupportedSetting(str(exc)) from exc
-                if scale.raw_max >= 2 ** 62:
-                    raise UnsupportedSetting(
-                        f"{self.adc.description}: the code width of {channel} is unknown, "
-                        "so saturation could not be seen: no position from it")
-                self._scales.append(scale)
+            self._scales = [known_scale(self.adc, channel)  # type: ignore[arg-type]
+                            for channel in self.stream_channels]
             # the codes at which a channel clips (ChannelScale.saturated, per column)
             self._tops = [scale.raw_max for scale in self._scales]
             self._bottoms = [scale.raw_min if scale.raw_min < 0 else None
@@ -391,7 +388,7 @@ class PsdStreamSession:
         r = sensor.transimpedance_ohm
         reading = interpret(sensor, (lit[a] - off1) / r, (lit[b] - off2) / r, (off1 + off2) / r,
                             clipped, True, sensor.temperature_c(), stamp, time.monotonic_ns())
-        self._count(sensor, reading)
+        count_reading(self._stats[sensor.name], reading)
         return reading
 
     def _measure_continuous(self, windows: Sequence[_Window]) -> list[Measurement]:
@@ -416,18 +413,6 @@ class PsdStreamSession:
             r = sensor.transimpedance_ohm
             reading = interpret(sensor, v1 / r - dark1, v2 / r - dark2, dark1 + dark2, clipped,
                                 False, temperature, stamp, time.monotonic_ns())
-            self._count(sensor, reading)
+            count_reading(self._stats[sensor.name], reading)
             out.append(Measurement(sensor.name, reading))
         return out
-
-    def _count(self, sensor: PsdSensor, reading: PsdReading) -> None:
-        stats = self._stats[sensor.name]
-        if reading.status is PsdStatus.SATURATED:
-            stats.bad_frames += 1
-            stats.extra["saturated"] += 1
-        else:
-            stats.frames += 1
-            if reading.status is PsdStatus.NO_SPOT:
-                stats.extra["no_spot"] += 1
-            elif reading.status is PsdStatus.OFF_DEVICE:
-                stats.extra["off_device"] += 1

@@ -87,6 +87,16 @@ class Rig:
                                 together=together, stop=threading.Event())
 
 
+def _measure(rig, n_each, **kwargs):
+    """Open a session on ``rig``, collect ``n_each`` readings per head, close it."""
+    session = rig.session(**kwargs)
+    session.open()
+    try:
+        return session, _collect(session, n_each)
+    finally:
+        session.close()
+
+
 def _collect(session, n_each):
     got = {s.name: [] for s in session.sensors}
     for _ in range(20 * n_each * len(got)):
@@ -99,12 +109,7 @@ def _collect(session, n_each):
 
 def test_two_pulsed_heads_range_their_walls_through_one_stream(tmp_path):
     with Rig(tmp_path) as rig:
-        session = rig.session()
-        session.open()
-        try:
-            got = _collect(session, 10)
-        finally:
-            session.close()
+        session, got = _measure(rig, 10)
     for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
         readings = got[name]
         assert len(readings) >= 10
@@ -146,12 +151,7 @@ def test_strong_and_drifting_ambient_light_is_cancelled(tmp_path):
     # second (a cloud passing): a background taken ~13 ms before the pulse would be up to 4 %
     # of the signal off
     with Rig(tmp_path, ambient_a=2e-6, ambient_drift_a_per_s=6e-6) as rig:
-        session = rig.session()
-        session.open()
-        try:
-            got = _collect(session, 8)
-        finally:
-            session.close()
+        session, got = _measure(rig, 8)
     for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
         assert got[name]
         for r in got[name]:
@@ -177,12 +177,7 @@ def test_continuous_head_beside_a_pulsed_one(tmp_path):
 def test_stuck_channel_makes_the_measurement_saturated(tmp_path):
     with Rig(tmp_path) as rig:
         rig.pins.stick(1, 5.0)                          # electrode 2 of psd0 at the rail
-        session = rig.session()
-        session.open()
-        try:
-            got = _collect(session, 4)
-        finally:
-            session.close()
+        session, got = _measure(rig, 4)
     assert all(r.status is PsdStatus.SATURATED and math.isnan(r.position_m)
                for r in got["psd0"])
     assert all(r.status is PsdStatus.OK for r in got["psd1"])
