@@ -204,12 +204,11 @@ class _Costs:
         muL, sL, aL, muR, sR, aR, nL = stats
         _window_stats(L, window, min_texture, muL, sL, aL)
         _window_stats(R, window, min_texture, muR, sR, aR)
-        # C = aL aR cross / N - bL bR (cross: window sum of L R, N pixels), so -C = bL bR +
-        # (-aL / N) aR cross
+        # C = aL aR cross / N - bL bR (cross: window sum of L R, N pixels; b = a mu), so
+        # -C = aR (bL muR + (-aL / N) cross)
         np.multiply(aL, np.float32(-1.0 / (window * window)), out=nL)
         muL *= aL
-        muR *= aR
-        self.bL, self.nL, self.bR, self.aR = muL[:, keep], nL[:, keep], muR[:, keep], aR[:, keep]
+        self.bL, self.nL, self.mR, self.aR = muL[:, keep], nL[:, keep], muR[:, keep], aR[:, keep]
         self.keep = keep
         self.sigma = sL[:, keep]
         Hk = self.sigma.shape[1]
@@ -218,18 +217,20 @@ class _Costs:
         self.prod = np.empty((chunk + self.n + 2 * self.h, L.shape[1]),
                              np.int16 if small else np.float32)
         self.cross = np.empty(self.prod.shape, np.float32)
-        self.aa = np.empty((chunk + self.n, Hk), np.float32)
         self.plane = np.empty((chunk + self.n, Hk), np.float32)
 
-    def planes(self, c0: int, c1: int) -> Iterator[tuple[int, int, int, np.ndarray]]:
+    def planes(self, c0: int, c1: int
+               ) -> Iterator[tuple[int, int, int, np.ndarray, np.ndarray]]:
         """For every disparity d, the costs of the sheared columns c0 .. c1 - 1 (c = 1 + x -
-        d // 2, 1 .. cols) that have a match: (d, x0, x1, costs), float32 (x1 - x0, rows
-        kept) of the left columns x0 .. x1 - 1 (x >= d, x < cols), valid until the next."""
+        d // 2, 1 .. cols) that have a match: (d, x0, x1, part, a), the costs ``part * a``
+        (the right windows' 1/std ``a`` left to the caller's last product), float32 (x1 -
+        x0, rows kept) of the left columns x0 .. x1 - 1 (x >= d, x < cols), valid until the
+        next."""
         small = self.L16 is not None
         L, R = (self.L16, self.R16) if small else (self.L, self.R)
         W, h, D, keep, ksize = self.W, self.h, self.D, self.keep, self.ksize
-        bL, nL, bR, aR = self.bL, self.nL, self.bR, self.aR
-        prod, cross, aa, plane, ones = self.prod, self.cross, self.aa, self.plane, self.ones
+        bL, nL, mR, aR = self.bL, self.nL, self.mR, self.aR
+        prod, cross, plane, ones = self.prod, self.cross, self.plane, self.ones
         width = c1 - c0
         reflect = cv2.BORDER_REFLECT
         if c0 > D // 2 + h + 1 and c1 + D // 2 + h <= W + 1:
@@ -237,7 +238,7 @@ class _Costs:
             span = width + 2 * h
             p_in, c_in = prod[:span], cross[:span]
             c_mid = c_in[h: h + width, keep]
-            a_out, out = aa[:width], plane[:width]
+            out = plane[:width]
             for d in range(D + 1):
                 xs = c0 - 1 + (d >> 1)                  # x of the chunk's first column
                 lo, r0 = xs - h, xs - d
@@ -247,10 +248,9 @@ class _Costs:
                                   borderType=reflect)
                 else:
                     cv2.sepFilter2D(p_in, -1, ones, ones, dst=c_in, borderType=reflect)
-                cv2.multiply(bL[xs: xs + width], bR[r0: r0 + width], dst=out)
-                cv2.multiply(nL[xs: xs + width], aR[r0: r0 + width], dst=a_out)
-                cv2.accumulateProduct(a_out, c_mid, out)
-                yield d, xs, xs + width, out
+                cv2.multiply(bL[xs: xs + width], mR[r0: r0 + width], dst=out)
+                cv2.accumulateProduct(nL[xs: xs + width], c_mid, out)
+                yield d, xs, xs + width, out, aR[r0: r0 + width]
             return
         for d in range(D + 1):
             k = d >> 1
@@ -268,14 +268,13 @@ class _Costs:
                 cv2.sepFilter2D(prod[:n_in], -1, ones, ones, dst=cross[:n_in],
                                 borderType=reflect)
             out = plane[:n_out]
-            cv2.multiply(bL[xs:xe], bR[xs - d: xe - d], dst=out)
-            cv2.multiply(nL[xs:xe], aR[xs - d: xe - d], dst=aa[:n_out])
-            cv2.accumulateProduct(aa[:n_out], cross[xs - lo: xe - lo, keep], out)
+            cv2.multiply(bL[xs:xe], mR[xs - d: xe - d], dst=out)
+            cv2.accumulateProduct(nL[xs:xe], cross[xs - lo: xe - lo, keep], out)
             if d + h > xs:
                 out[: d + h - xs] = 0.0                # right window beyond the left border
             if W - h < xe:
                 out[max(W - h - xs, 0):] = 0.0         # left window beyond the right border
-            yield d, xs, xe, out
+            yield d, xs, xe, out, aR[xs - d: xe - d]
 
 
 def correlation(left: ArrayLike, right: ArrayLike, max_disparity: int, window: int = 5,
@@ -292,8 +291,8 @@ def correlation(left: ArrayLike, right: ArrayLike, max_disparity: int, window: i
                    small)
     out = np.full((max_disparity + 1, H, W), np.nan, np.float32)
     for c0 in range(1, W + 1, costs.width):
-        for d, x0, x1, cost in costs.planes(c0, min(c0 + costs.width, W + 1)):
-            out[d, :, x0:x1] = -cost.T
+        for d, x0, x1, part, a in costs.planes(c0, min(c0 + costs.width, W + 1)):
+            out[d, :, x0:x1] = -cv2.multiply(part, a).T
     return out
 
 
@@ -377,10 +376,10 @@ def _dynamic_programming(costs: _Costs, occ: float
     t = 0
     for c0 in range(1, W + 1, costs.width):
         c1 = min(c0 + costs.width, W + 1)
-        for d, x0, x1, cost in costs.planes(c0, c1):
+        for d, x0, x1, part, a in costs.planes(c0, c1):
             k = d >> 1
-            cv2.multiply(cost, scale, dst=kept[d & 1, x0 - k + 1: x1 - k + 1, 1 + k],
-                         dtype=cv2.CV_16S)
+            cv2.multiply(part, a, dst=kept[d & 1, x0 - k + 1: x1 - k + 1, 1 + k],
+                         scale=scale, dtype=cv2.CV_16S)
         for c in range(c0, c1):
             for p in (1, 0):                  # t = 2 c - 1 (odd d), then 2 c (even d)
                 t += 1

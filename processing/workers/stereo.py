@@ -52,8 +52,8 @@ class StereoWorker(Worker):
             "largest disparity searched [px, full resolution]: f B / the nearest depth "
             "(128 with f = 720 px and B = 0.12 m: 0.68 m)", schema.in_range(4, 512)),
         Key("downscale", (int,), 3,
-            "shrink both images this many times before matching (3: 256 x 192, 25 pairs/s "
-            "on two cores; 2: 384 x 288, ~20)", schema.one_of(*FACTORS)),
+            "shrink both images this many times before matching (3: 256 x 192, ~16 ms a "
+            "pair; 2: 384 x 288, ~38 ms at 64 disparities)", schema.one_of(*FACTORS)),
         Key("window", (int,), 5, "correlation window side [px, odd]", schema.in_range(3, 31)),
     )
 
