@@ -213,8 +213,11 @@ def validate_adc(config: Config, devices: Sequence[DeviceConfig],
                     negative[neg] = device.name
 
 
-def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
-    """The backend for ``device``; a non-empty ``sysroot`` is a twin's root directory."""
+def build_adc(device: DeviceConfig, sysroot: str, buffer_length: int | None = None
+              ) -> AdcBackend:
+    """The backend for ``device``; a non-empty ``sysroot`` is a twin's root directory;
+    ``buffer_length`` [scans]: the kernel buffer of an IIO capture (the driver's default when
+    None)."""
     q = device.params
     if q["adc"] == "iio":
         from drivers.adc.iio import IioAdc
@@ -223,9 +226,10 @@ def build_adc(device: DeviceConfig, sysroot: str) -> AdcBackend:
         if sysroot:
             root = os.path.join(sysroot, IIO_ROOT.lstrip("/"))
             dev_dir = os.path.join(sysroot, "dev")
+        extra = {} if buffer_length is None else {"buffer_length": buffer_length}
         return IioAdc(q["iio_device"], iio_root=root, dev_dir=dev_dir,
                       sampling_frequency=float(q["data_rate_sps"]) or None,
-                      trigger=q["iio_trigger"], bits=IIO_BITS.get(q["iio_device"]))
+                      trigger=q["iio_trigger"], bits=IIO_BITS.get(q["iio_device"]), **extra)
     if q["adc"] == "ads1115":
         from drivers.adc.ads1115 import Ads1115Adc
 

@@ -270,14 +270,13 @@ class PsdKind(_AdcKind):
             refuse("pulse_s", f"{slots - 1} pulses of {pulse_s * 1e3:g} ms do not fit a "
                    f"cycle of {cycle_s * 1e3:g} ms")
         guard_s = q["settle_s"] + STAMP_LAG_S
-        for what, length_s, key in (("an emitter's window", pulse_s, "pulse_s"),
-                                    ("the all-off window", off_s, "rate_hz")):
-            if slots == 1 and key == "pulse_s":
-                continue
+        windows = [("the all-off window", off_s, "scan_rate_sps")]
+        if slots > 1:
+            windows.insert(0, ("an emitter's window", pulse_s, "pulse_s"))
+        for what, length_s, key in windows:
             scans = (length_s - guard_s) * q["scan_rate_sps"]
             if scans < 2:
-                refuse(key if key == "pulse_s" else "scan_rate_sps",
-                       f"{what} of {1e3 * (length_s - guard_s):.2f} ms (less settle_s and "
+                refuse(key, f"{what} of {1e3 * (length_s - guard_s):.2f} ms (less settle_s and "
                        f"the stamp lag) holds {scans:.1f} scans at {q['scan_rate_sps']:g} "
                        "scans/s: at least 2 needed")
         per_cycle = q["scan_rate_sps"] * cycle_s
@@ -297,7 +296,13 @@ class PsdKind(_AdcKind):
 
     def build_session(self, devices: Sequence[DeviceConfig], port: str,
                       ctx: SessionContext) -> PsdSession | PsdStreamSession:
-        adc = build_adc(devices[0], port)
+        q = devices[0].params
+        length = None
+        if q["buffered"]:
+            # the kernel buffer holds four cycles' scans: read once a cycle, it never fills
+            per_cycle = q["scan_rate_sps"] / q["rate_hz"]
+            length = max(1024, 1 << math.ceil(math.log2(4 * per_cycle)))
+        adc = build_adc(devices[0], port, buffer_length=length)
         sensors = []
         for device in devices:
             q = device.params
@@ -312,10 +317,6 @@ class PsdKind(_AdcKind):
                 ctx.temperature_c(device.name)))
         q = devices[0].params
         if q["buffered"]:
-            # the kernel buffer holds four cycles' scans: read once a cycle, it never fills
-            per_cycle = q["scan_rate_sps"] / q["rate_hz"]
-            length = max(1024, 1 << math.ceil(math.log2(4 * per_cycle)))
-            adc.buffer_length = length  # type: ignore[attr-defined]
             return PsdStreamSession(adc, sensors, q["rate_hz"], q["settle_s"],
                                     q["scan_rate_sps"], together=q["emitters_together"],
                                     pulse_s=q["pulse_s"], stop=ctx.stop)

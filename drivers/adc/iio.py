@@ -420,6 +420,22 @@ def find_device(name_or_dir: str, root: str = IIO_ROOT) -> str:
                          "(driver not bound, or device-tree overlay missing?)")
 
 
+def _clock_offset(clock_id: int) -> int:
+    """``clock_id`` minus CLOCK_MONOTONIC now [ns] (0 for monotonic itself): the same instant
+    on both clocks, to within the two calls (a clock step between conversion and now shifts
+    the stamps: hence a capture asks for monotonic)."""
+    if clock_id == time.CLOCK_MONOTONIC:
+        return 0
+    return time.clock_gettime_ns(clock_id) - time.monotonic_ns()
+
+
+def _spaced_stamps(n: int, read_ns: int, rate_sps: float) -> list[int]:
+    """Stamps for ``n`` scans without a timestamp element: one period apart, the last at the
+    read."""
+    period_ns = 1e9 / rate_sps
+    return [read_ns - round((n - 1 - i) * period_ns) for i in range(n)]
+
+
 def _channel_order(channel: str) -> tuple[int, int, int]:
     positive, negative = parse_channel(channel)
     return (0, positive, -1) if negative is None else (1, positive, negative)
@@ -658,13 +674,9 @@ class IioAdc:
         k = stream.stamp_column
         clock_id = _CLOCKS.get(stream.clock) if stream.clock else None
         if k is not None and clock_id is not None:
-            if clock_id == time.CLOCK_MONOTONIC:
-                return decoded[k], codes
-            offset = time.clock_gettime_ns(clock_id) - time.monotonic_ns()
-            return [stamp - offset for stamp in decoded[k]], codes
-        period_ns = 1e9 / stream.rate_sps
-        n = len(decoded[0])
-        return [read_ns - round((n - 1 - i) * period_ns) for i in range(n)], codes
+            offset = _clock_offset(clock_id)
+            return (decoded[k] if offset == 0 else [t - offset for t in decoded[k]]), codes
+        return _spaced_stamps(len(decoded[0]), read_ns, stream.rate_sps), codes
 
     def stream_stamped(self) -> bool:
         """Whether the running stream's scans carry the kernel's timestamp on a clock we can
@@ -867,15 +879,9 @@ class IioAdc:
             return []
         clock_id = _CLOCKS.get(stream.clock) if stream.clock else None
         if clock_id is not None:
-            offset = 0
-            if clock_id != time.CLOCK_MONOTONIC:
-                # the same instant on both clocks, to within the two calls (a clock step
-                # between conversion and now shifts the stamps: hence we ask for monotonic)
-                offset = time.clock_gettime_ns(clock_id) - time.monotonic_ns()
-            stamps = (values["timestamp"] - offset).tolist()
+            stamps = (values["timestamp"] - _clock_offset(clock_id)).tolist()
         else:
-            period_ns = 1e9 / stream.rate_sps
-            stamps = [read_ns - round((n - 1 - i) * period_ns) for i in range(n)]
+            stamps = _spaced_stamps(n, read_ns, stream.rate_sps)
         columns = [(ch, self._scales[ch], values[ch].tolist()) for ch in stream.channels]
         return [scale.sample(ch, codes[i], stamps[i])
                 for i in range(n) for ch, scale, codes in columns]
