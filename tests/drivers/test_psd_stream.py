@@ -112,7 +112,9 @@ def test_two_pulsed_heads_range_their_walls_through_one_stream(tmp_path):
         session, got = _measure(rig, 10)
     for name, truth in (("psd0", 1.5), ("psd1", 0.8)):
         readings = got[name]
-        assert len(readings) >= 10
+        assert len(readings) >= 10, (name, session.stats("psd0"), session.stats("psd1"),
+                                     rig.fake.pushed_scans, rig.fake.dropped_scans,
+                                     rig.fake.errors)
         assert all(r.status is PsdStatus.OK and r.pulsed for r in readings)
         for r in readings:
             assert r.range_m == pytest.approx(truth, rel=0.01)
