@@ -9,6 +9,9 @@ session and retry after an exponential back-off (``reconnect_min_s`` doubling up
 ``reconnect_max_s``), so a device absent at start is retried, not fatal, and a failing
 device never stops the others. The thread checks in (``heartbeat``) at least every 0.5 s;
 the daemon only pings the systemd watchdog while every supervisor does.
+
+Warnings go through a :class:`~acquisition.log_limiter.RepeatLimiter` keyed by (link, cause):
+a device that keeps failing the same way is reported once, then with a count every 30 s.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from acquisition.device import (
     STREAMING,
     DeviceRuntime,
 )
+from acquisition.log_limiter import RepeatLimiter, cause_of
 from drivers.errors import DriverError
 from drivers.session import Session
 
@@ -37,13 +41,15 @@ class LinkSupervisor(threading.Thread):
     """Runs one session (one transport) and the devices behind it."""
 
     def __init__(self, name: str, port: str, make_session: Callable[[], Session],
-                 devices: Sequence[DeviceRuntime], stop: threading.Event) -> None:
+                 devices: Sequence[DeviceRuntime], stop: threading.Event,
+                 warnings: RepeatLimiter | None = None) -> None:
         super().__init__(name=f"supervisor-{name}", daemon=True)
         self.link_name = name
         self.port = port
         self.make_session = make_session
         self.devices = {d.name: d for d in devices}
         self.stop_event = stop
+        self.warnings = warnings or RepeatLimiter()
         first = devices[0].config
         self.backoff_min = first.reconnect_min_s
         self.backoff_max = max(first.reconnect_max_s, first.reconnect_min_s)
@@ -77,6 +83,7 @@ class LinkSupervisor(threading.Thread):
         try:
             session = self.make_session()
         except (DriverError, ValueError) as exc:
+            log.error("%s: cannot build the session: %s", self.link_name, exc)
             self._set_all(STOPPED, f"cannot build the session: {exc}")
             return
         self.session = session
@@ -100,7 +107,9 @@ class LinkSupervisor(threading.Thread):
             self._fail(f"open: {exc}")
             return
         except Exception as exc:  # noqa: BLE001 - a driver bug must not kill the thread
-            log.exception("%s: unexpected error while opening", self.link_name)
+            self.warnings.log(log, logging.ERROR, (self.link_name, "open", cause_of(repr(exc))),
+                              "%s: unexpected error while opening", self.link_name,
+                              exc_info=True)
             session.close()
             self._fail(f"open: internal error: {exc!r}")
             return
@@ -116,14 +125,17 @@ class LinkSupervisor(threading.Thread):
             self._fail(str(exc))
             return
         except Exception as exc:  # noqa: BLE001 - log, drop presence, back off, retry
-            log.exception("%s: unexpected error while streaming", self.link_name)
+            self.warnings.log(log, logging.ERROR, (self.link_name, "stream", cause_of(repr(exc))),
+                              "%s: unexpected error while streaming", self.link_name,
+                              exc_info=True)
             session.close()
             self._fail(f"internal error: {exc!r}")
             return
         session.close()
 
     def _fail(self, error: str) -> None:
-        log.warning("%s: %s; retrying in %.1f s", self.link_name, error, self._backoff)
+        self.warnings.warning(log, (self.link_name, cause_of(error)),
+                              "%s: %s; retrying in %.1f s", self.link_name, error, self._backoff)
         self._set_all(BACKOFF, error)
         if self._wait(self._backoff):
             return
