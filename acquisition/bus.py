@@ -31,7 +31,7 @@ import zenoh
 
 from acquisition import attachment, messages
 from acquisition.config import BusConfig
-from acquisition.errors import BusError
+from acquisition.errors import BusError, zenoh_error_text
 
 
 def zenoh_config(bus: BusConfig, as_tool: bool = False) -> zenoh.Config:
@@ -52,7 +52,7 @@ def zenoh_config(bus: BusConfig, as_tool: bool = False) -> zenoh.Config:
             conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
     except (zenoh.ZError, ValueError) as exc:
-        raise BusError(f"bad Zenoh configuration: {exc}") from exc
+        raise BusError(f"bad Zenoh configuration: {zenoh_error_text(exc)}") from exc
     return conf
 
 
@@ -78,7 +78,7 @@ def open_session(bus: BusConfig, as_tool: bool = False, wait_s: float | None = 0
         except zenoh.ZError as exc:
             error = exc
         if not as_tool or (deadline is not None and time.monotonic() + delay > deadline):
-            raise BusError(f"cannot open the Zenoh session: {error}")
+            raise BusError(f"cannot open the Zenoh session: {zenoh_error_text(error)}")
         if stop.wait(delay):
             raise BusError("stopped while waiting for the daemon")
         delay = min(delay * 2, 1.0)

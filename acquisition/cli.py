@@ -1,19 +1,22 @@
 """``percept``: run the daemon, serve twins, echo streams, ask the daemon's status.
 
-    percept run    [--config FILE] [--duration SECONDS]
+    percept run    [--config FILE] [--duration SECONDS] [--listen EP] [--workers]
     percept sim    [--config FILE]
     percept echo   KEYEXPR [--count N] [--json] [--config FILE] [--timeout SECONDS]
     percept status [--config FILE] [--json] [--timeout SECONDS]
     percept worker NAME [--config FILE] [--duration SECONDS]
+    percept --version
 
 Exit status: 0 on success and clean shutdown, 1 on a runtime failure (bus could not open,
-no reply), 2 on a bad command line or config.
+no reply), 2 on a bad command line or config. ``--help`` is plain text (:data:`DESCRIPTION`
+and each option's help), not this docstring.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.metadata
 import json
 import logging
 import math
@@ -26,30 +29,43 @@ from collections.abc import Sequence
 from typing import Any
 
 from acquisition import config as config_mod
+from acquisition.console import format_status, setup_logging
 from acquisition.errors import AcquisitionError, ConfigError
 
 log = logging.getLogger("percept")
 
-SYSLOG_PREFIX = {logging.DEBUG: "<7>", logging.INFO: "<6>", logging.WARNING: "<4>",
-                 logging.ERROR: "<3>", logging.CRITICAL: "<2>"}
+DESCRIPTION = """\
+percept: sensor acquisition daemon. Drivers for sonars, laser scanners, PSD and infrared
+rangers, CAN encoders and analog cameras publish their measurements on a Zenoh bus, as ROS 2
+messages; every device can be a protocol-faithful twin instead (the built-in simulated robot,
+used when no --config is given, is all twins)."""
+
+EPILOG = """\
+Exit status: 0 on success and clean shutdown (also after Ctrl-C), 1 on a runtime failure
+(the bus could not open, no daemon answered), 2 on a bad command line or config.
+Run 'percept COMMAND --help' for a command's options."""
 
 
-class _JournalFormatter(logging.Formatter):
-    """Under systemd, stderr goes to the journal: syslog level prefix, no timestamp."""
+def version() -> str:
+    """The installed package's version; from pyproject.toml in a source tree that is not
+    installed; "unknown" without either."""
+    try:
+        return importlib.metadata.version("percept")
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    import tomllib
 
-    def format(self, record: logging.LogRecord) -> str:
-        return SYSLOG_PREFIX.get(record.levelno, "<6>") + f"{record.name}: {record.getMessage()}"
+    pyproject = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                             "pyproject.toml")
+    try:
+        with open(pyproject, "rb") as file:
+            return str(tomllib.load(file)["project"]["version"])
+    except (OSError, KeyError, tomllib.TOMLDecodeError):
+        return "unknown"
 
 
 def _setup_logging(verbose: bool) -> None:
-    handler = logging.StreamHandler(sys.stderr)
-    if os.environ.get("JOURNAL_STREAM"):
-        handler.setFormatter(_JournalFormatter())
-    else:
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    root.handlers[:] = [handler]
-    root.setLevel(logging.DEBUG if verbose else logging.INFO)
+    setup_logging(verbose)
 
 
 def _load(path: str | None, listen: str | None = None) -> config_mod.Config:
@@ -91,7 +107,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_stop)
     signal.signal(signal.SIGTERM, on_stop)
     signal.signal(signal.SIGHUP, on_reload)
-    deadline = None if args.duration is None else time.monotonic() + args.duration
+    # --duration counts from the first ready moment (every device up, or the ready
+    # timeout), so start-up does not eat into it; a reload keeps that deadline
+    deadline: float | None = None
     while True:
         daemon = Daemon(config, notifier)
         current[:] = [daemon]
@@ -101,12 +119,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.workers and config.workers:
                 from acquisition.worker_processes import WorkerProcesses
 
-                children = WorkerProcesses(config, args.config, args.listen)
+                children = WorkerProcesses(config, args.config, args.listen,
+                                           verbose=args.verbose)
                 children.start()
                 daemon.tick_hooks.append(children.poll)
-            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-            daemon.run(remaining)
+            if deadline is None:
+                daemon.run(args.duration)
+            else:
+                daemon.run(deadline=deadline)
         finally:
+            if args.duration is not None and deadline is None and daemon.ready_at is not None:
+                deadline = daemon.ready_at + args.duration
             reloading = daemon.reload_requested.is_set() and not stop.is_set()
             if reloading:
                 notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
@@ -306,24 +329,23 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(json.dumps(replies[0] if len(replies) == 1 else replies))
         return 0
     for status in replies:
-        print(f"daemon {status['prefix']}: up {status['uptime_s']:.0f} s, "
-              f"{'healthy' if status['healthy'] else 'UNHEALTHY'}")
-        header = (f"{'device':<20} {'kind':<9} {'state':<11} {'rate':>7} {'good':>7} "
-                  f"{'bad':>5} {'drops':>5} {'recon':>5} {'age':>7}  last error")
-        print(header)
-        for d in status["devices"]:
-            age = "-" if d["age_s"] is None else f"{d['age_s']:.2f}s"
-            print(f"{d['name']:<20} {d['kind']:<9} {d['state']:<11} {d['rate_hz']:>6.1f}Hz "
-                  f"{d['frames_good']:>7} {d['frames_bad']:>5} {d['drops']:>5} "
-                  f"{d['reconnects']:>5} {age:>7}  {d['last_error']}")
+        print("\n".join(format_status(status)))
     return 0
 
 
 # --- worker ---------------------------------------------------------------------------
 def cmd_worker(args: argparse.Namespace) -> int:
-    """Run one worker; SIGHUP (systemctl reload) restarts it with the config read again."""
+    """Run one worker; SIGHUP (systemctl reload) restarts it with the config read again.
+
+    Started by ``percept run --workers`` (:mod:`acquisition.worker_processes`), the worker
+    finds SIGINT blocked: a Ctrl-C at the terminal reaches the whole process group, and the
+    daemon stops its workers itself (SIGTERM), so the worker ignores SIGINT then."""
     from processing.runner import run_worker
 
+    supervised = signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, ())
+    if supervised:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)   # drops one that came during start-up
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT,))
     config = _load(args.config, args.listen)
     done = threading.Event()
     while True:
@@ -339,7 +361,8 @@ def cmd_worker(args: argparse.Namespace) -> int:
             reload.set()
             stop.set()
 
-        signal.signal(signal.SIGINT, on_stop)
+        if not supervised:
+            signal.signal(signal.SIGINT, on_stop)
         signal.signal(signal.SIGTERM, on_stop)
         signal.signal(signal.SIGHUP, on_reload)
         status = run_worker(args.name, config, stop, args.duration)
@@ -351,48 +374,103 @@ def cmd_worker(args: argparse.Namespace) -> int:
             log.error("reload refused, keeping the running config: %s", exc)
 
 
-def _add_listen(parser: argparse.ArgumentParser) -> None:
+CONFIG_HELP = "TOML config (default: the built-in simulated robot)"
+CONNECT_CONFIG_HELP = ("config whose [bus] to connect to (default: the built-in robot's, "
+                       "i.e. a daemon started without --config)")
+
+
+def _add_listen(parser: argparse.ArgumentParser, tool: bool = True) -> None:
     parser.add_argument("--listen", metavar="ENDPOINT",
-                        help="Zenoh endpoint overriding [bus] listen, e.g. tcp/127.0.0.1:7448")
+                        help=("the daemon's Zenoh endpoint to connect to, overriding [bus] "
+                              "listen, e.g. tcp/127.0.0.1:7448" if tool else
+                              "Zenoh endpoint to listen on, overriding [bus] listen, e.g. "
+                              "tcp/127.0.0.1:7448"))
+
+
+def _add_verbose(parser: argparse.ArgumentParser, suppress: bool) -> None:
+    # on the main parser and on each command (`percept run -v`); a command's copy defaults
+    # to SUPPRESS so it does not reset a -v given before the command
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        default=argparse.SUPPRESS if suppress else False,
+                        help="percept's debug messages, and third-party libraries' "
+                             "(canopen, python-can, ...) info messages; without it they show "
+                             "warnings only")
+
+
+def _command(sub: Any, name: str, summary: str, description: str) -> argparse.ArgumentParser:
+    parser = sub.add_parser(name, help=summary, description=description,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_verbose(parser, suppress=True)
+    return parser
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="percept", description=__doc__.splitlines()[0])
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog="percept", description=DESCRIPTION, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_verbose(parser, suppress=False)
+    parser.add_argument("--version", action="version", version=f"percept {version()}",
+                        help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                title="commands")
 
-    run = sub.add_parser("run", help="run the acquisition daemon")
-    run.add_argument("--config", help="TOML config (default: the built-in simulated robot)")
-    run.add_argument("--duration", type=float, help="stop after this many seconds")
+    run = _command(sub, "run", "run the acquisition daemon", """\
+Run the acquisition daemon: open every device of the config, publish its measurements on
+the bus, reconnect what fails. Without --config, the built-in simulated robot: every device
+a twin started by the daemon, with an embedded Zenoh router. Ctrl-C or SIGTERM stop it
+cleanly (exit 0); SIGHUP reloads the config. On the console: a ready line once every device
+is up, then a summary line every 30 s.""")
+    run.add_argument("--config", metavar="FILE", help=CONFIG_HELP)
+    run.add_argument("--duration", type=float, metavar="S",
+                     help="stop S seconds after the daemon is ready (every device streaming or "
+                          "failed its first attempt, or 10 s passed: the moment systemd is "
+                          "told READY=1); start-up does not count")
     run.add_argument("--workers", action="store_true",
                      help="also run the config's [[worker]]s, each in its own process")
-    _add_listen(run)
+    _add_listen(run, tool=False)
     run.set_defaults(func=cmd_run)
 
-    sim = sub.add_parser("sim", help="serve only the twins, as devices a daemon can open")
-    sim.add_argument("--config", help="TOML config (default: the built-in simulated robot)")
+    sim = _command(sub, "sim", "serve only the twins, as devices a daemon can open", """\
+Serve only the twins of the config, as devices a daemon on this machine opens like
+hardware. Prints one JSON line per twin (name, kind, port), then reads fault injections as
+JSON lines on stdin, e.g. {"name": "sonar_front", "fault": "unplug"}.""")
+    sim.add_argument("--config", metavar="FILE", help=CONFIG_HELP)
     sim.set_defaults(func=cmd_sim)
 
-    echo = sub.add_parser("echo", help="print decoded samples from the bus")
+    echo = _command(sub, "echo", "print decoded samples from the bus", """\
+Subscribe to a key expression on the daemon's bus and print each sample decoded, one line
+each.""")
     echo.add_argument("keyexpr", help="Zenoh key expression, e.g. 'robot/**'")
-    echo.add_argument("--count", type=int, help="exit after N samples")
-    echo.add_argument("--json", action="store_true", help="one JSON object per sample")
-    echo.add_argument("--timeout", type=float, help="give up after this many seconds")
-    echo.add_argument("--config", help="config whose [bus] to connect to")
+    echo.add_argument("--count", type=int, metavar="N",
+                      help="exit after N samples (exit 1 if fewer came before --timeout)")
+    echo.add_argument("--json", action="store_true",
+                      help="one JSON object per sample (infinities as \"inf\", \"-inf\", "
+                           "\"nan\")")
+    echo.add_argument("--timeout", type=float, metavar="S",
+                      help="give up after S seconds (default: wait for the daemon and print "
+                           "until interrupted)")
+    echo.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
     _add_listen(echo)
     echo.set_defaults(func=cmd_echo)
 
-    status = sub.add_parser("status", help="ask the running daemon for every device's state")
-    status.add_argument("--config", help="config whose [bus] to connect to")
-    status.add_argument("--json", action="store_true")
-    status.add_argument("--timeout", type=float, default=3.0)
+    status = _command(sub, "status", "ask the running daemon for every device's state", """\
+Ask the running daemon for every device's state: connected, measured and nominal rate,
+frames good and bad, drops, reconnects, age of the last measurement, last error.""")
+    status.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
+    status.add_argument("--json", action="store_true",
+                        help="print the daemon's reply as JSON (every field, e.g. rate_hz and "
+                             "nominal_hz) instead of the table")
+    status.add_argument("--timeout", type=float, default=3.0, metavar="S",
+                        help="seconds to wait for the daemon to connect and answer "
+                             "(default: %(default)s)")
     _add_listen(status)
     status.set_defaults(func=cmd_status)
 
-    worker = sub.add_parser("worker", help="run a processing worker on the bus")
+    worker = _command(sub, "worker", "run a processing worker on the bus", """\
+Run one processing worker as a Zenoh client of the daemon. SIGHUP re-reads the config.""")
     worker.add_argument("name", help="a [[worker]] name of the config, or a worker kind")
-    worker.add_argument("--config", help="config whose [bus] to connect to")
-    worker.add_argument("--duration", type=float)
+    worker.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
+    worker.add_argument("--duration", type=float, metavar="S",
+                        help="stop after S seconds (default: run until stopped)")
     _add_listen(worker)
     worker.set_defaults(func=cmd_worker)
     return parser
@@ -411,7 +489,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"percept: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        return 130
+        # Ctrl-C before the command took SIGINT over (while it loads): a clean stop as well
+        return 0
 
 
 if __name__ == "__main__":

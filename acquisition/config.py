@@ -16,7 +16,7 @@ from importlib import resources
 from typing import Any
 
 from acquisition import schema
-from acquisition.errors import ConfigError
+from acquisition.errors import ConfigError, zenoh_error_text
 from acquisition.schema import Key, SchemaError
 from sims.scenario import SCENARIOS
 
@@ -216,7 +216,8 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
         try:
             zenoh.Config.from_file(zenoh_config)
         except (zenoh.ZError, ValueError) as exc:
-            raise ConfigError(path, f"{zenoh_config}: not a valid Zenoh config: {exc}",
+            raise ConfigError(path, f"{zenoh_config}: not a valid Zenoh config: "
+                              f"{zenoh_error_text(exc)}",
                               key="bus.zenoh_config") from exc
     bus = BusConfig(bus_values["prefix"], bus_values["mode"], tuple(bus_values["listen"]),
                     tuple(bus_values["connect"]), bus_values["multicast_scouting"],

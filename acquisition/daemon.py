@@ -1,10 +1,16 @@
 """The composition root: config -> twins -> bus -> supervisors, and the main loop.
 
 The main loop turns twice a second: it tells systemd ``READY=1`` once every device streams or
-has failed its first attempt (an absent device does not hold start-up hostage), a one-line
-``STATUS=``, and ``WATCHDOG=1`` only while healthy: every supervisor thread checked in within
-``HEARTBEAT_LIMIT_S`` and the Zenoh session is open. Diagnostics go out once a second per
-device, and at once when a device changes state.
+has failed its first attempt (an absent device does not hold start-up hostage; at the latest
+after ``READY_TIMEOUT_S``), a one-line ``STATUS=``, and ``WATCHDOG=1`` only while healthy:
+every supervisor thread checked in within ``HEARTBEAT_LIMIT_S`` and the Zenoh session is open.
+Diagnostics go out once a second per device, and at once when a device changes state.
+
+On the console: a ``ready`` line at that moment, then every ``SUMMARY_PERIOD_S`` one summary
+line (devices up, the device furthest below its nominal rate, frames and drops in the
+interval: :func:`summary_line`), so a running daemon is never silent; repeated warnings are
+counted, not repeated (:mod:`acquisition.log_limiter`). ``run(duration_s)`` counts from the
+ready moment, so a timed run streams for its whole duration.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -22,6 +29,7 @@ from acquisition import messages
 from acquisition.bus import JsonQueryable, open_session
 from acquisition.config import Config
 from acquisition.device import BACKOFF, STOPPED, STREAMING, DeviceRuntime
+from acquisition.log_limiter import RepeatLimiter
 from acquisition.registry import SessionContext, get_kind, links
 from acquisition.sdnotify import Notifier
 from acquisition.supervisor import LinkSupervisor
@@ -33,6 +41,8 @@ log = logging.getLogger("percept.daemon")
 
 HEARTBEAT_LIMIT_S = 3.0
 READY_TIMEOUT_S = 10.0
+SUMMARY_PERIOD_S = 30.0
+TICK_S = 0.5
 
 
 class TemperatureFeed:
@@ -55,10 +65,63 @@ class TemperatureFeed:
             self.samples += 1
 
 
-class Daemon:
-    """One run of the acquisition daemon for one config."""
+def _up(snapshots: Iterable[dict[str, Any]]) -> tuple[int, int, list[str]]:
+    snaps = list(snapshots)
+    down = [s["name"] for s in snaps if s["state"] != STREAMING]
+    return len(snaps) - len(down), len(snaps), down
 
-    def __init__(self, config: Config, notifier: Notifier | None = None) -> None:
+
+def _names(names: list[str], most: int = 3) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most
+                                      else "")
+
+
+def up_text(snapshots: Iterable[dict[str, Any]]) -> str:
+    """``17/17 devices up``, or ``15/17 devices up (down: camera_left BACKOFF, ...)``."""
+    snaps = list(snapshots)
+    up, total, down = _up(snaps)
+    text = f"{up}/{total} devices up"
+    if down:
+        states = {s["name"]: s["state"] for s in snaps}
+        text += f" (down: {_names([f'{n} {states[n]}' for n in down])})"
+    return text
+
+
+def slowest(snapshots: Iterable[dict[str, Any]]) -> dict[str, Any] | None:
+    """The device whose measured rate is the smallest fraction of its nominal one (devices
+    without a nominal rate are left out); None when no device has one."""
+    rated = [s for s in snapshots if s.get("nominal_hz")]
+    return min(rated, key=lambda s: (s["rate_hz"] / s["nominal_hz"], s["name"]), default=None)
+
+
+def summary_line(snapshots: Iterable[dict[str, Any]], previous: dict[str, tuple[int, int]],
+                 interval_s: float) -> str:
+    """The periodic console line, e.g. ``17/17 devices up; slowest sonar_rear_left 5.1 of
+    6.3 Hz; last 30 s: 41234 frames, 3 dropped``. ``previous``: each device's (frames_good,
+    drops) at the start of the interval (a device missing from it counts from 0)."""
+    snaps = list(snapshots)
+    parts = [up_text(snaps)]
+    low = slowest(snaps)
+    if low is not None:
+        parts.append(f"slowest {low['name']} {low['rate_hz']:.1f} of {low['nominal_hz']:.1f} Hz")
+    frames = drops = 0
+    for snap in snaps:
+        before_frames, before_drops = previous.get(snap["name"], (0, 0))
+        frames += max(0, snap["frames_good"] - before_frames)
+        drops += max(0, snap["drops"] - before_drops)
+    parts.append(f"last {interval_s:.0f} s: {frames} frames, {drops} dropped")
+    return "; ".join(parts)
+
+
+class Daemon:
+    """One run of the acquisition daemon for one config.
+
+    ``monotonic`` and ``wait`` (seconds -> True when stopped) are the main loop's clock and
+    sleep: tests drive the loop with fake ones."""
+
+    def __init__(self, config: Config, notifier: Notifier | None = None,
+                 monotonic: Callable[[], float] = time.monotonic,
+                 wait: Callable[[float], bool] | None = None) -> None:
         self.config = config
         self.notifier = notifier or Notifier()
         self.stop_event = threading.Event()
@@ -73,14 +136,20 @@ class Daemon:
         self._queryables: list[JsonQueryable] = []
         self._diag_thread: threading.Thread | None = None
         self._truth_thread: threading.Thread | None = None
+        self.monotonic = monotonic
+        self.wait = wait or self.stop_event.wait
         self._ready_sent = False
-        self.started_at = time.monotonic()
+        self.started_at = monotonic()
+        self.ready_at: float | None = None   # when READY=1 went out (monotonic)
+        self.warnings = RepeatLimiter(clock=monotonic)   # repeated warnings, counted
+        self._summary_start: float | None = None   # the summary interval's start
+        self._summary_from: dict[str, tuple[int, int]] = {}
         self.tick_hooks: list[Any] = []   # called from the main loop (e.g. worker restarts)
 
     # --- start-up -------------------------------------------------------------------
     def start(self) -> None:
         prompt_thread_handoff()
-        self.twins.start()
+        self.twins.start(self.stop_event)
         self.session = open_session(self.config.bus)
         prefix = self.config.bus.prefix
         for device in self.config.devices:
@@ -105,7 +174,7 @@ class Daemon:
                 return kind.build_session(configs, port, ctx)
 
             self.supervisors.append(LinkSupervisor(f"{kind_name}:{link}", port, make_session,
-                                                   runtimes, self.stop_event))
+                                                   runtimes, self.stop_event, self.warnings))
         self._queryables.append(JsonQueryable(self.session, f"{prefix}/daemon/status",
                                               self.status))
         self._queryables.append(JsonQueryable(self.session, f"{prefix}/daemon/config",
@@ -125,7 +194,7 @@ class Daemon:
     # --- views ----------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         return {"prefix": self.config.bus.prefix,
-                "uptime_s": round(time.monotonic() - self.started_at, 3),
+                "uptime_s": round(self.monotonic() - self.started_at, 3),
                 "healthy": self.healthy(),
                 "devices": [d.snapshot() for d in self.devices.values()]}
 
@@ -226,31 +295,59 @@ class Daemon:
             publisher.close()
             wheels.close()
 
-    def run(self, duration_s: float | None = None) -> None:
-        """Turn the main loop until stopped, reload requested or ``duration_s`` passed."""
-        deadline = None if duration_s is None else time.monotonic() + duration_s
+    def run(self, duration_s: float | None = None, deadline: float | None = None) -> None:
+        """Turn the main loop until stopped or a reload is requested; with ``duration_s``,
+        until that long after the ready moment (READY=1: every device up, or the ready
+        timeout), so start-up does not count; with ``deadline`` (monotonic), until then."""
         while not self.stop_event.is_set() and not self.reload_requested.is_set():
-            if deadline is not None and time.monotonic() >= deadline:
+            if duration_s is not None and self.ready_at is not None:
+                end = self.ready_at + duration_s
+                deadline = end if deadline is None else min(deadline, end)
+                duration_s = None
+            if deadline is not None and self.monotonic() >= deadline:
                 break
             self._tick()
-            self.stop_event.wait(0.5 if deadline is None else
-                                 max(0.0, min(0.5, deadline - time.monotonic())))
+            pause = TICK_S if deadline is None else max(0.0, min(TICK_S,
+                                                                 deadline - self.monotonic()))
+            self.wait(pause)
 
     def _tick(self) -> None:
         for hook in self.tick_hooks:
             hook()
+        now = self.monotonic()
         line = self.status_line()
         if not self._ready_sent:
             # Up = streaming, or the first attempt failed (absent devices are retried later).
             settled = all(d.state in (STREAMING, BACKOFF, STOPPED) for d in self.devices.values())
-            if settled or time.monotonic() - self.started_at > READY_TIMEOUT_S:
+            if settled or now - self.started_at > READY_TIMEOUT_S:
                 self._ready_sent = True
+                self.ready_at = now
                 self.notifier.ready(line)
-                log.info("ready: %s", line)
+                snaps = [d.snapshot() for d in self.devices.values()]
+                log.info("ready after %.1f s: %s", now - self.started_at, up_text(snaps))
+                self._start_summary(now, snaps)
         else:
             self.notifier.status(line)
+            self.summarise(now)
+        self.warnings.flush()
         if self.healthy():
             self.notifier.watchdog()
+
+    def _start_summary(self, now: float, snaps: list[dict[str, Any]]) -> None:
+        self._summary_start = now
+        self._summary_from = {s["name"]: (s["frames_good"], s["drops"]) for s in snaps}
+
+    def summarise(self, now: float) -> str | None:
+        """Log the summary line when ``SUMMARY_PERIOD_S`` has passed since the last one (or
+        the ready line); returns it (None when not due)."""
+        start = self._summary_start
+        if start is None or now - start < SUMMARY_PERIOD_S:
+            return None
+        snaps = [d.snapshot() for d in self.devices.values()]
+        line = summary_line(snaps, self._summary_from, now - start)
+        log.info("%s", line)
+        self._start_summary(now, snaps)
+        return line
 
     # --- shutdown -------------------------------------------------------------------
     def shutdown(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -54,6 +55,14 @@ class RateMeter:
             return (len(self._times) - 1) * 1e9 / span if span > 0 else 0.0
 
 
+def nominal_hz(kind: DeviceKind, config: DeviceConfig, link_size: int) -> float | None:
+    """The kind's nominal rate for the device [Hz]; None when the kind does not say (or
+    says something that is not a positive finite number)."""
+    method = getattr(kind, "nominal_hz", None)
+    value = None if method is None else method(config, link_size)
+    return float(value) if value is not None and 0 < value < math.inf else None
+
+
 class DeviceRuntime:
     """Everything the daemon knows about one device while it runs."""
 
@@ -66,6 +75,7 @@ class DeviceRuntime:
         self.key = f"{prefix}/{config.kind}/{config.name}"
         self.to_wall_ns = to_wall_ns
         self.period_s = kind.period_s(config, link_size)
+        self.nominal_hz = nominal_hz(kind, config, link_size)
         self.stale_timeout_s = config.stale_timeout_s or max(0.5, 5 * self.period_s)
         # Streams faster than 200 Hz let Zenoh batch (not express): ~8 us less a message, for
         # well under a millisecond of added latency at those rates.
@@ -153,6 +163,7 @@ class DeviceRuntime:
             # connected = the port is open (CONFIGURING means open, first measurement pending)
             "state": self.state, "connected": self.state in (STREAMING, STALE, CONFIGURING),
             "rate_hz": round(self.rate.rate(), 3), "expected_rate_hz": round(1 / self.period_s, 3),
+            "nominal_hz": None if self.nominal_hz is None else round(self.nominal_hz, 3),
             "frames_good": stats.frames, "frames_bad": stats.bad_frames,
             "junk_bytes": stats.junk_bytes, "timeouts": stats.timeouts,
             "drops": self.missed + publish_failures, "missed": self.missed,

@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+import re
+
 
 class AcquisitionError(Exception):
     """Root of the acquisition layer's errors."""
@@ -30,3 +32,14 @@ class ConfigError(AcquisitionError):
 
 class BusError(AcquisitionError):
     """The Zenoh bus failed."""
+
+
+# Zenoh's errors end with where in its Rust source they were raised, some nested:
+# "... (os error 98) at /root/.cargo/git/checkouts/zenoh-.../tcp.rs:61.] at .../unicast.rs:338."
+_RUST_SOURCE = re.compile(r"\s+at\s+[^\s()\[\]]+\.rs:\d+(?::\d+)?\.?"
+                          r"|\s*\([^\s()]+\.rs:\d+(?::\d+)?\)")
+
+
+def zenoh_error_text(exc: BaseException | str) -> str:
+    """A Zenoh error's message for a person: without the Rust source paths it carries."""
+    return _RUST_SOURCE.sub("", str(exc)).strip()

@@ -7,6 +7,7 @@ import logging
 import os
 import shutil
 import tempfile
+import threading
 import time
 from typing import Any
 
@@ -55,7 +56,10 @@ class TwinSet:
             self._own_dir = tempfile.mkdtemp(prefix="percept-sim-", dir=base or None)
         return self._own_dir
 
-    def start(self) -> None:
+    def start(self, stop: threading.Event | None = None) -> None:
+        """Start every twin, then wait for those that start in the background (``stop``
+        set: no longer; a Ctrl-C while the camera processes start stops the daemon at
+        once)."""
         for (kind_name, _link), devices in links(self.config).items():
             twins = [d for d in devices if d.twin or self.all_devices]
             if not twins:
@@ -79,9 +83,9 @@ class TwinSet:
             self.handles.append(handle)
             for name in handle.devices:
                 self.by_device[name] = handle
-        self._wait_ready()
+        self._wait_ready(stop or threading.Event())
 
-    def _wait_ready(self) -> None:
+    def _wait_ready(self, stop: threading.Event) -> None:
         """Wait (at most :data:`READY_TIMEOUT_S` in all) for the twins that start in the
         background (the cameras' processes: :attr:`sims.video.process.CameraProcess.ready`),
         so the daemon opens devices that stream at once, as on a robot whose sensors were
@@ -92,7 +96,12 @@ class TwinSet:
             ready = getattr(handle.twin, "ready", None)
             if ready is None:
                 continue
-            if not ready.wait(max(0.0, deadline - time.monotonic())):
+            while not ready.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
+                if stop.is_set():
+                    return
+                if time.monotonic() >= deadline:
+                    break
+            if not ready.is_set():
                 log.warning("twin %s still starting after %.0f s", ", ".join(handle.devices),
                             READY_TIMEOUT_S)
 

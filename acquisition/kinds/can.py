@@ -212,6 +212,12 @@ class CanEncoderKind:
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return device.params["period_s"]
 
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """One reading per frame: 1 / ``period_s``, the node's frame period (raw encoders),
+        or the TPDO event timer (CANopen, ``transmission = "cyclic"``) or the SYNC period
+        the driver sends (``"sync"``): 100 Hz at the default 10 ms."""
+        return 1.0 / device.params["period_s"]
+
     def streams(self, device: DeviceConfig) -> dict[str, str]:
         return {"joint_state": messages.JOINT_STATE, "status": messages.ENCODER_STATUS}
 

@@ -197,6 +197,11 @@ class FramegrabberKind:
         standard = STANDARDS[device.params["standard"]]
         return standard.frame_s if device.params["deinterlace"] == "weave" else standard.field_s
 
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """Images a second: the video standard's frame rate for woven frames (PAL 25, NTSC
+        29.97), its field rate with ``deinterlace = "bob"`` or ``"fields"`` (50, 59.94)."""
+        return 1.0 / self.period_s(device, link_size)
+
     def streams(self, device: DeviceConfig) -> dict[str, str]:
         return {"image": messages.IMAGE, "camera_info": messages.CAMERA_INFO,
                 "frame_info": messages.FRAME_INFO}

@@ -288,6 +288,11 @@ class PsdKind(_AdcKind):
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return 1.0 / device.params["rate_hz"]
 
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """The configured ``rate_hz``: every PSD on a converter is measured once a cycle
+        (config validation refuses a rate the converter cannot keep)."""
+        return float(device.params["rate_hz"])
+
     def streams(self, device: DeviceConfig) -> dict[str, str]:
         out = {"spot": messages.PSD_SPOT}
         if self.geometry(device) is not None:
@@ -443,6 +448,11 @@ class IrRangerKind(_AdcKind):
 
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return MODELS[device.params["model"]].update_period_s
+
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """One range per update of the Sharp sensor's output (38.3 ms +- 9.6 ms: 26 Hz),
+        however fast the converter samples it (``sample_rate_sps`` only finds the steps)."""
+        return 1.0 / MODELS[device.params["model"]].update_period_s
 
     def streams(self, device: DeviceConfig) -> dict[str, str]:
         return {"range": messages.RANGE}

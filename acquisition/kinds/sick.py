@@ -113,6 +113,14 @@ class SickKind:
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return self.settings(device).output_period_s
 
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """Complete scans a second the scanner sends: its mirror turns 75 times a second and
+        a scan takes one turn at 1 degree (75 Hz), two interlaced at 0.5 degree (37.5 Hz),
+        four at 0.25 degree (18.75 Hz); below 500 kBd a telegram outlasts a scan and the
+        scanner sends the next complete one after it (361 values at 38400 baud: every 8th
+        scan, 4.7 Hz). Request mode (``output = "request"``) gets at most as many."""
+        return 1.0 / self.period_s(device, link_size)
+
     def streams(self, device: DeviceConfig) -> dict[str, str]:
         return {"scan": messages.LASER_SCAN}
 

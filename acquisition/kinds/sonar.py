@@ -124,6 +124,11 @@ class MaxbotixKind(_SerialRanger):
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         return MODELS[device.params["model"]].period_s
 
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """One reading per ranging cycle of the model (free-running): LV 49 ms (20.4 Hz),
+        XL and HRLV 100 ms (10 Hz), HRXL 150 ms (6.7 Hz)."""
+        return 1.0 / MODELS[device.params["model"]].period_s
+
     def _fov(self, device: DeviceConfig) -> float:
         deg = device.params["field_of_view_deg"] or MODELS[device.params["model"]].field_of_view_deg
         return math.radians(deg)
@@ -181,6 +186,12 @@ class Srf02Kind(_SerialRanger):
         # Sensors on a line fire in turn: ranging time, plus 2 commands and a 2-byte reply
         # at 8N2 (4 x 2.3 ms), for every sensor on the line.
         return (device.params["ranging_time_s"] + 4 * 2 * 11 / 9600) * link_size
+
+    def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
+        """The host fires the sensors of a line in turn: one reading per round of
+        ``ranging_time_s`` plus the commands' wire time, for each of the ``link_size``
+        sensors (70 ms alone: 12.6 Hz; two on a line: 6.3 Hz each)."""
+        return 1.0 / self.period_s(device, link_size)
 
     def build_session(self, devices: Sequence[DeviceConfig], port: str,
                       ctx: SessionContext) -> srf02_session.Srf02LineSession:
