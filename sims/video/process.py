@@ -17,6 +17,11 @@ A camera that fails to start (its socket path taken, a bad spec) says why throug
 pipe: the daemon logs the error and keeps it in :attr:`CameraProcess.error`, so the device
 that cannot open the camera is not left retrying with nothing but "not found" to go on. A
 camera process that dies later is reported the same way.
+
+A Ctrl-C at the terminal reaches the whole process group: the child ignores SIGINT and is
+stopped by the daemon through its command pipe. SIGINT is blocked while the child is
+spawned (the mask is inherited across fork and exec), so one that arrives while the child
+is still importing waits, and is dropped when the child ignores it.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import signal
 import threading
 import traceback
 from typing import Any
@@ -40,6 +46,8 @@ log = logging.getLogger(__name__)
 
 def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: int,
            seed: int, nice: int, commands: Any, status: Any) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the daemon stops us through the pipe
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT,))
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
@@ -107,7 +115,17 @@ class CameraProcess:
         self._watcher: threading.Thread | None = None
 
     def start(self) -> None:
-        self._process.start()
+        # the child inherits the mask: SIGINT waits until it ignores it (see the module).
+        # The resource tracker first: starting it unblocks SIGINT (multiprocessing's own
+        # block-and-unblock around its spawn), which would undo ours.
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT,))
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         self._reader.close()          # the child's ends
         self._status_writer.close()
         CameraProcess._open += 1
