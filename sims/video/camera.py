@@ -54,6 +54,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
+from sims.video import exposure_kernel
 from sims.video.scene import ATLAS_ONE, Appearance, TextureAtlas, bake_atlas
 from sims.world import Pose2D, World
 
@@ -212,15 +213,45 @@ def _noise_table() -> np.ndarray:
     return table
 
 
-def _noise(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-    """Unit Gaussian read noise of ``shape``: a run of a fixed 4 M-value table from a random
-    offset (a few times cheaper than drawing; no frame repeats another's pattern)."""
+def _noise(rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, int]:
+    """Unit Gaussian read noise for an image of ``shape``: ``(values, start)``, the image's
+    k-th value (C order) takes ``values[start + k]``. A run of a fixed 4 M-value table from a
+    random offset (a few times cheaper than drawing; no frame repeats another's pattern)."""
     n = int(np.prod(shape))
     table = _noise_table()
     if n > table.size // 2:
-        return rng.standard_normal(shape, dtype=np.float32)
-    start = int(rng.integers(0, table.size - n))
-    return table[start:start + n].reshape(shape)
+        values = rng.standard_normal(n, dtype=np.float32)
+        values.setflags(write=False)
+        return values, 0
+    return table, int(rng.integers(0, table.size - n))
+
+
+_NO_GAIN = np.zeros((0, 0), np.float32)
+_NO_GAIN.setflags(write=False)
+_NO_NOISE = np.zeros(1, np.float32)
+_NO_NOISE.setflags(write=False)
+
+
+def _traits_numpy(image: np.ndarray, gain: np.ndarray | None, traits: SensorTraits,
+                  sigma: float, noise: tuple[np.ndarray, int] | None) -> np.ndarray:
+    """PRNU, saturation with smear, and read noise in numpy: the compiled pass's fallback
+    (:mod:`sims.video.exposure_kernel`)."""
+    out = np.array(image, dtype=np.float32, copy=True)
+    if gain is not None:
+        out *= gain[..., None] if out.ndim == 3 else gain
+    if traits.smear:
+        over = out > 1.0
+        cols = np.flatnonzero(over.any(axis=tuple(a for a in range(out.ndim) if a != 1)))
+        if cols.size:                          # only the columns something saturates in
+            part = out[:, cols]
+            excess = np.maximum(part - 1.0, 0.0)
+            below = np.cumsum(excess[::-1], axis=0)[::-1] - excess  # summed excess further down
+            np.minimum(part, 1.0, out=part)
+            out[:, cols] = part + traits.smear_fraction * below
+    if noise is not None:
+        table, start = noise
+        out += np.float32(sigma) * table[start:start + out.size].reshape(out.shape)
+    return out
 
 
 def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generator,
@@ -233,36 +264,36 @@ def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generat
     Order: PRNU gain, saturation and smear (within the rows given), read noise from ``rng``,
     then defects. Returns a new float32 array.
     """
-    out = np.array(image, dtype=np.float32, copy=True)
-    if out.ndim not in (2, 3):
-        raise ValueError(f"image must be (rows, cols) or (rows, cols, 3), got {out.shape}")
+    image = np.asarray(image)
+    if image.ndim not in (2, 3):
+        raise ValueError(f"image must be (rows, cols) or (rows, cols, 3), got {image.shape}")
     if sensor is None:
         if rows is not None:
             raise ValueError("rows needs the sensor geometry")
-        shape = out.shape[:2]
+        shape = image.shape[:2]
     else:
         shape = sensor.shape
     row_index = np.arange(shape[0])[rows if rows is not None else slice(None)]
-    if (len(row_index), shape[1]) != out.shape[:2]:
-        raise ValueError(f"image {out.shape[:2]} does not match sensor rows "
+    if (len(row_index), shape[1]) != image.shape[:2]:
+        raise ValueError(f"image {image.shape[:2]} does not match sensor rows "
                          f"({len(row_index)}, {shape[1]})")
     gain, where, levels = _fixed_pattern(traits.seed, traits.prnu, traits.defects,
                                          (int(shape[0]), int(shape[1])))
-    if gain is not None:
-        g = gain[row_index]
-        out *= g[..., None] if out.ndim == 3 else g
-    if traits.smear:
-        over = out > 1.0
-        cols = np.flatnonzero(over.any(axis=tuple(a for a in range(out.ndim) if a != 1)))
-        if cols.size:                          # only the columns something saturates in
-            part = out[:, cols]
-            excess = np.maximum(part - 1.0, 0.0)
-            below = np.cumsum(excess[::-1], axis=0)[::-1] - excess  # summed excess further down
-            np.minimum(part, 1.0, out=part)
-            out[:, cols] = part + traits.smear_fraction * below
-    if traits.snr_db is not None:
-        sigma = 10.0 ** (-traits.snr_db / 20.0)
-        out += np.float32(sigma) * _noise(rng, out.shape)
+    if gain is not None and rows is not None:
+        gain = np.ascontiguousarray(gain[rows])
+        gain.setflags(write=False)
+    sigma = 0.0 if traits.snr_db is None else 10.0 ** (-traits.snr_db / 20.0)
+    noise = _noise(rng, image.shape) if sigma else None
+    expose = exposure_kernel.kernel()
+    if expose is not None:
+        source = np.ascontiguousarray(image, dtype=np.float32)
+        out = np.empty_like(source)
+        planes = (lambda a: a) if source.ndim == 3 else (lambda a: a[..., None])
+        table, start = (_NO_NOISE, 0) if noise is None else noise
+        expose(planes(out), planes(source), _NO_GAIN if gain is None else gain, traits.smear,
+               traits.smear_fraction, sigma, table, start)
+    else:
+        out = _traits_numpy(image, gain, traits, sigma, noise)
     if where.size:
         r, c = np.divmod(where, shape[1])
         position = np.searchsorted(row_index, r)

@@ -23,8 +23,10 @@ import cv2
 import numpy as np
 
 from drivers.video.standards import SamplingScheme, VideoStandard
+from sims.video import pack_kernel
 
-__all__ = ["quantise_y", "rgb_to_grey", "rgb_to_yuyv", "sample_sites", "site_index_map"]
+__all__ = ["quantise_y", "rgb_to_grey", "rgb_to_yuyv", "sample_sites", "site_index_map",
+           "sites_to_grey", "sites_to_yuyv"]
 
 KR, KG, KB = 0.299, 0.587, 0.114
 
@@ -93,8 +95,8 @@ def _check_rgb(rgb: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(rgb, dtype=np.float32)
 
 
-# A pixel pair's R0 G0 B0 R1 G1 B1 -> (Cb - 128, Cr - 128) of the pair's mean colour.
-_PAIR_CHROMA = np.concatenate([0.5 * _YCC[1:, :3].T, 0.5 * _YCC[1:, :3].T]).astype(np.float32)
+# A colour's R G B -> (Cb - 128, Cr - 128).
+_CHROMA = np.ascontiguousarray(_YCC[1:, :3])
 
 
 def rgb_to_yuyv(rgb: np.ndarray) -> np.ndarray:
@@ -106,7 +108,8 @@ def rgb_to_yuyv(rgb: np.ndarray) -> np.ndarray:
     if width % 2:
         raise ValueError(f"YUYV needs an even width, got {width}")
     y = _codes(cv2.transform(rgb, _YCC[:1]).reshape(rows, width))
-    chroma = rgb.reshape(-1, 6).dot(_PAIR_CHROMA).reshape(rows, width)   # Cb Cr Cb Cr ..
+    pairs = cv2.addWeighted(rgb[:, 0::2], 0.5, rgb[:, 1::2], 0.5, 0.0)    # each pair's mean
+    chroma = cv2.transform(pairs, _CHROMA).reshape(rows, width)          # Cb Cr Cb Cr ..
     return cv2.merge([y, _codes(chroma, 128.0)]).reshape(rows, 2 * width)
 
 
@@ -115,3 +118,33 @@ def rgb_to_grey(rgb: np.ndarray) -> np.ndarray:
     ``(rows, width)``, studio range."""
     rgb = _check_rgb(rgb)
     return _codes(cv2.transform(rgb, _YCC[:1]).reshape(rgb.shape[:2]))
+
+
+_YCC_RO = _YCC.copy()
+_YCC_RO.setflags(write=False)
+
+
+def sites_to_grey(sites: np.ndarray, standard: VideoStandard,
+                  scheme: SamplingScheme) -> np.ndarray:
+    """``quantise_y(sample_sites(sites, ..))`` for luma sites (rows, sites_h): the sites
+    quantised first, then sampled (the same codes: quantisation is per value, and blanking,
+    black, is code 16), uint8 (rows, scheme.active_samples)."""
+    index, first, stop = site_index_map(sites.shape[1], standard, scheme)
+    out = np.take(quantise_y(sites), index, axis=1)
+    out[:, :first] = 16
+    out[:, stop:] = 16
+    return out
+
+
+def sites_to_yuyv(sites: np.ndarray, standard: VideoStandard,
+                  scheme: SamplingScheme) -> np.ndarray:
+    """``rgb_to_yuyv(sample_sites(sites, ..))`` for linear RGB sites (rows, sites_h, 3) in one
+    compiled pass (:mod:`sims.video.pack_kernel`; the two numpy steps where numba cannot
+    compile): uint8 (rows, 2 * scheme.active_samples)."""
+    pack = pack_kernel.kernel()
+    if pack is None or scheme.active_samples % 2:
+        return rgb_to_yuyv(sample_sites(sites, standard, scheme))
+    index, first, stop = site_index_map(sites.shape[1], standard, scheme)
+    out = np.empty((sites.shape[0], 2 * scheme.active_samples), np.uint8)
+    pack(out, np.ascontiguousarray(sites, dtype=np.float32), index, first, stop, _YCC_RO)
+    return out

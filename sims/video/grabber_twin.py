@@ -34,7 +34,15 @@ from drivers.video.standards import PAL, scheme_for
 from sims.scenario import Mover, Scenario
 from sims.serial_twin import SimClock
 from sims.video import fastpath, mover_kernels
-from sims.video.camera import CameraModel, Lens, SensorGeometry, SensorTraits, apply_traits
+from sims.video.camera import (
+    CameraModel,
+    Lens,
+    SensorGeometry,
+    SensorTraits,
+    apply_traits,
+    atlas_for,
+)
+from sims.video.column_render import ColumnRenderer, applies_to
 from sims.video.intruders import (
     RoomRange,
     occluders,
@@ -49,6 +57,14 @@ from sims.video.v4l2_server import GrabberDevice, GrabberServer
 from sims.world import Pose2D, World
 
 LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def luma(rgb: np.ndarray) -> np.ndarray:
+    """The luma (..., ) float32 of linear RGB ``rgb`` (..., 3) float32 with the BT.601 weights
+    :data:`LUMA`: element by element, so a site's luma does not depend on how many sites are
+    converted with it (a matrix product's summation may)."""
+    return rgb[..., 0] * LUMA[0] + rgb[..., 1] * LUMA[1] + rgb[..., 2] * LUMA[2]
+
 # A mover's box is clipped to points this far [m] in front of the camera's plane before it is
 # projected (a person level with a camera on the robot straddles that plane).
 NEAR_M = 1e-3
@@ -87,12 +103,20 @@ class CameraProducer:
     the painting costs about the sites the mover covers (:meth:`_paint`);
     ``reference_painting`` paints with :func:`sims.video.intruders.paint_movers` instead
     (the same frames, several times slower: the tests' and the bench's baseline).
+
+    A level camera on the robot with an undistorted lens (the built-in robot's) renders its
+    room with :class:`sims.video.column_render.ColumnRenderer` (a few times cheaper, within a
+    fraction of a grey level of the reference); ``reference_rendering`` makes it use
+    :meth:`sims.video.camera.CameraModel.render` as every other camera does. A monochrome
+    camera renders one luma plane.
     """
 
     def __init__(self, spec: CameraSpec, world: World, appearance: Appearance | None = None,
-                 seed: int = 0, reference_painting: bool = False) -> None:
+                 seed: int = 0, reference_painting: bool = False,
+                 reference_rendering: bool = False) -> None:
         self.spec = spec
         self.reference_painting = reference_painting
+        self.reference_rendering = reference_rendering
         self.world: Any = _FixedView(world) if spec.fixed else world
         self.appearance = appearance or default_appearance(world)
         self.scenario: Scenario | None = world.scenario
@@ -119,6 +143,8 @@ class CameraProducer:
         self._extents: tuple[np.ndarray, ...] | None = None
         self._rays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._static: np.ndarray | None = None
+        self._columns: ColumnRenderer | None = None
+        self._canvas: np.ndarray | None = None
         self.painted = {"persons": 0, "small": 0}   # sites the movers covered, last frame
 
     def _camera_rays(self) -> np.ndarray:
@@ -204,9 +230,32 @@ class CameraProducer:
             self._static = self.camera.render(self.world, steady, 0.0)
         return self._static
 
+    def _renderer(self) -> ColumnRenderer | None:
+        """The column renderer of a level, undistorted camera on the robot (built once), or
+        None: a fixed camera renders its room once, any other camera through
+        :meth:`sims.video.camera.CameraModel.render`."""
+        if self._columns is None and not self.spec.fixed and applies_to(self.camera):
+            self._columns = ColumnRenderer(self.camera, atlas_for(self.world, self.appearance),
+                                           colour=self.spec.colour)
+        return self._columns
+
+    def _render(self, rows: slice, t: float) -> np.ndarray:
+        """One field's sensor lines ``rows`` at ``t`` [s] before the movers: (lines, sites, 3)
+        for a colour camera, (lines, sites) luma for a monochrome one."""
+        lights = np.float32(self.appearance.lights(t))
+        if self.spec.fixed:      # a wall camera in a static room: the lights scale it
+            lit = self._static_view()[rows] * lights
+            return lit if self.spec.colour else luma(lit)
+        columns = None if self.reference_rendering else self._renderer()
+        if columns is not None:
+            return columns.render(self.world, self.world.sensor_pose(self.camera.mount, t),
+                                  float(lights), rows)
+        image = self.camera.render(self.world, self.appearance, t, rows=rows)
+        return image if self.spec.colour else luma(image)
+
     def _paint(self, image: np.ndarray, rows: slice, t: float) -> None:
         """Paint the world's movers in the room at ``t`` [s] into one field's sites
-        ``image`` (the field's lines, sites_h, 3), each only within the box of sites its
+        ``image`` (the field's lines, sites_h[, 3]), each only within the box of sites its
         corners project to (:meth:`_mover_box`), in the order of the scenario's movers.
 
         :func:`sims.video.intruders.paint_box` does it in one pass over the box: a camera
@@ -214,50 +263,63 @@ class CameraProducer:
         field's rotation, so each site's world ray is made where it is used; the room is the
         floor, the ceiling and the walls that can stand between the camera and the mover
         (:func:`sims.video.intruders.occluders`: none, mostly). A fixed camera hands it its
-        cached world rays and room (:meth:`_scene_rays`)."""
+        cached world rays and room (:meth:`_scene_rays`). A monochrome camera's movers are
+        painted in colour into a scratch field and their luma copied over."""
         if self.scenario is None:
             return
         tp = self.scenario.period_time(t)
         gain = self.scenario.lights(t)
+        mono = image.ndim == 2
         for mover in self.scenario.active(t):
             box = self._mover_box(mover, tp, t, rows)
             if box is None:
                 continue
             kind = "persons" if mover.person else "small"
+            canvas = image
+            if mono:
+                canvas = self._scratch(image.shape)
+                canvas[box] = -1.0            # no colour is negative: unpainted sites
             if self.reference_painting:
                 rays, centre, reach = self._box_rays(rows, box, t)
-                self.painted[kind] += paint_movers(image[box], rays, centre, reach, [mover],
+                self.painted[kind] += paint_movers(canvas[box], rays, centre, reach, [mover],
                                                    tp, gain)
             elif self.spec.fixed:
                 rays, centre, reach = self._scene_rays()
-                self.painted[kind] += paint_box(image, rays[rows], box, centre, mover, tp,
+                self.painted[kind] += paint_box(canvas, rays[rows], box, centre, mover, tp,
                                                 gain, reach=reach[rows])
             else:
                 rot, tvec = self.camera.world_to_camera(self.world, t)
                 centre = -rot.T @ tvec
                 walls = occluders(self.world.segments, centre, mover.faces(tp))
                 self.painted[kind] += paint_box(
-                    image, self._camera_rays()[rows], box, centre, mover, tp, gain, rot=rot,
+                    canvas, self._camera_rays()[rows], box, centre, mover, tp, gain, rot=rot,
                     walls=walls, wall_height_m=self.appearance.wall_height_m)
+            if mono:
+                region = canvas[box]
+                hit = region[..., 0] >= 0.0
+                image[box][hit] = luma(region[hit])
+
+    def _scratch(self, shape: tuple[int, ...]) -> np.ndarray:
+        """A colour field buffer (lines, sites, 3) float32 for painting a monochrome camera's
+        movers, kept between fields."""
+        if self._canvas is None or self._canvas.shape[:2] != shape:
+            self._canvas = np.empty((*shape, 3), np.float32)
+        return self._canvas
 
     # --- photo sites ---------------------------------------------------------------------
     def sites(self, t_first: float, t_second: float) -> np.ndarray:
         """The sensor image of one frame: each field's lines rendered at its own instant
         (PAL: the top field, even rows, first); float32 (lines, sites, 3) for a colour camera,
         (lines, sites) luma for a monochrome one (its traits apply to the one plane)."""
-        rows = self.camera.sensor.sites_v
-        image = np.empty((rows, self.camera.sensor.sites_h, 3), np.float32)
+        sensor = self.camera.sensor
+        shape = (sensor.sites_v, sensor.sites_h)
+        image = np.empty((*shape, 3) if self.spec.colour else shape, np.float32)
         top_t, bottom_t = ((t_first, t_second) if self.standard.top_field_first
                            else (t_second, t_first))
         self.painted = {"persons": 0, "small": 0}
         for rows, t in ((slice(0, None, 2), top_t), (slice(1, None, 2), bottom_t)):
-            if self.spec.fixed:      # a wall camera in a static room: the lights scale it
-                image[rows] = self._static_view()[rows] * np.float32(self.appearance.lights(t))
-            else:
-                image[rows] = self.camera.render(self.world, self.appearance, t, rows=rows)
+            image[rows] = self._render(rows, t)
             self._paint(image[rows], rows, t)     # a strided view: painted in place
-        if not self.spec.colour:
-            image = image @ LUMA
         return apply_traits(image, self.traits, self.rng)
 
     def warm_up(self) -> None:
@@ -280,13 +342,19 @@ class CameraProducer:
 
     def _fast(self, sites: np.ndarray, fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray]:
         colour = sites.ndim == 3 and fmt.fourcc != "GREY"
-        values = sites if colour or sites.ndim == 2 else sites @ LUMA
+        values = sites if colour or sites.ndim == 2 else luma(sites)
+        if self.signal_snr_db is None:      # sampled and packed in one step
+            if colour:
+                yuyv = fastpath.sites_to_yuyv(values, self.standard, self.scheme)
+                packed = _swap_uyvy(yuyv) if fmt.fourcc == "UYVY" else yuyv
+            else:
+                packed = self._pack_y(fastpath.sites_to_grey(values, self.standard,
+                                                             self.scheme), fmt)
+            return self._order(packed)
         samples = fastpath.sample_sites(values, self.standard, self.scheme)
-        if self.signal_snr_db is not None:
-            sigma = 10 ** (-self.signal_snr_db / 20)
-            samples = samples + self.rng.normal(0, sigma, samples.shape).astype(np.float32)
-        packed = self._pack(samples, fmt, colour)
-        return self._order(packed)
+        sigma = 10 ** (-self.signal_snr_db / 20)      # a noisy cable: noise on the samples
+        samples = samples + self.rng.normal(0, sigma, samples.shape).astype(np.float32)
+        return self._order(self._pack(samples, fmt, colour))
 
     def _analog(self, sites: np.ndarray, fmt: v.CaptureFormat
                 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -301,7 +369,7 @@ class CameraProducer:
                                         jitter_ns=self.spec.jitter_ns,
                                         seed=int(self.rng.integers(1 << 31)))
         self._encoder.snr_db = self.signal_snr_db
-        signal = self._encoder.encode_frame(sites if sites.ndim == 2 else sites @ LUMA)
+        signal = self._encoder.encode_frame(sites if sites.ndim == 2 else luma(sites))
         got = self._digitizer.feed(signal)
         fields = {f.parity: f for f in got if f.locked}
         self.lost_fields += sum(1 for f in got if not f.locked)

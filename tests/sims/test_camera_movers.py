@@ -22,7 +22,7 @@ import pytest
 from sims.scenario import Mover, Scenario, security_scenario
 from sims.video import mover_kernels
 from sims.video.camera import apply_traits
-from sims.video.grabber_twin import LUMA, CameraProducer, CameraSpec
+from sims.video.grabber_twin import CameraProducer, CameraSpec, luma
 from sims.video.intruders import occluders, paint_movers, room_range, world_rays
 from sims.world import ScriptedPath, World, default_world
 
@@ -83,7 +83,7 @@ def reference_frame(producer: CameraProducer, t_first: float, t_second: float
         painted += paint_movers(image[sel], rays, centre, reach, scenario.active(t),
                                 scenario.period_time(t), scenario.lights(t))
     if not producer.spec.colour:
-        image = image @ LUMA
+        image = luma(image)
     return apply_traits(image, producer.traits, np.random.default_rng(producer.traits.seed)), \
         painted
 
