@@ -253,17 +253,14 @@ class FramegrabberKind:
                                 f"{value.pixel_aspect.denominator}"}
 
     # --- twin ---------------------------------------------------------------------------------
-    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
-                   ctx: TwinContext) -> TwinHandle:
+    def twin_spec(self, device: DeviceConfig) -> Any:
+        """The :class:`sims.video.grabber_twin.CameraSpec` of ``device``'s twin (units: m,
+        rad, mm)."""
         from sims.video.grabber_twin import CameraSpec
-        from sims.video.process import CameraProcess
 
-        (device,) = devices
         q = device.params
-        path = port[len(SCHEME):] if port.startswith(SCHEME) else os.path.join(
-            ctx.link_dir, f"{device.name}.video")
         x, y, yaw_deg = device.mount
-        spec = CameraSpec(
+        return CameraSpec(
             mount=(x, y, math.radians(yaw_deg)), height_m=q["camera_height_m"],
             pitch_rad=-math.radians(q["pitch_deg"]), focal_length_mm=q["focal_length_mm"],
             distortion=tuple(float(d) for d in q["distortion"]),
@@ -274,6 +271,15 @@ class FramegrabberKind:
             smear=q["twin_smear"], drift_ppm=q["twin_drift_ppm"],
             jitter_ns=q["twin_jitter_ns"], exposure_s=q["exposure_s"],
             fixed=q["fixed_mount"])
+
+    def build_twin(self, devices: Sequence[DeviceConfig], port: str,
+                   ctx: TwinContext) -> TwinHandle:
+        from sims.video.process import CameraProcess
+
+        (device,) = devices
+        path = port[len(SCHEME):] if port.startswith(SCHEME) else os.path.join(
+            ctx.link_dir, f"{device.name}.video")
+        spec = self.twin_spec(device)
         # its own process: rendering must not hold the daemon's interpreter lock
         # each camera its own fixed pattern and noise: a stereo pair must not share them
         seed = ctx.seed * 1_000_003 + zlib.crc32(device.name.encode())

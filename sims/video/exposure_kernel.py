@@ -22,26 +22,40 @@ def _expose(out, image, gain, smear, fraction, sigma, noise, start):  # pragma: 
     ``gain`` (rows, cols) float32: each site's PRNU gain (a 0 x 0 array: none). ``smear``:
     values above 1.0 clip at 1.0 and every site above them in the column gains ``fraction``
     times the summed excess below it. ``sigma``: read noise sigma (0: none), the unit Gaussian
-    values ``noise[start + k]`` for the k-th value of the image in C order."""
+    values ``noise[start + k]`` for the k-th value of the image in C order. Branch-free in the
+    inner loop (min and max), so it vectorises."""
     rows, cols, channels = image.shape
+    width = cols * channels
     prnu = gain.shape[0] > 0
-    below = np.zeros((cols, channels), np.float32)   # excess charge further down the column
+    flat_in = image.reshape(rows, width)
+    flat_out = out.reshape(rows, width)
+    below = np.zeros(width, np.float32)        # excess charge further down the column
+    site_gain = np.ones(width, np.float32)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    f = np.float32(fraction)
+    s = np.float32(sigma)
     for r in range(rows - 1, -1, -1):
-        base = start + r * cols * channels
-        for c in range(cols):
-            g = gain[r, c] if prnu else np.float32(1.0)
-            for ch in range(channels):
-                value = image[r, c, ch] * g
-                if smear:
-                    excess = value - np.float32(1.0)
-                    if excess > 0.0:
-                        value = np.float32(1.0)
-                    value += np.float32(fraction * below[c, ch])
-                    if excess > 0.0:
-                        below[c, ch] += excess
-                if sigma > 0.0:
-                    value += np.float32(sigma) * noise[base + c * channels + ch]
-                out[r, c, ch] = value
+        if prnu:                               # each site's gain on each of its channels
+            row_gain = gain[r]
+            for c in range(cols):
+                for ch in range(channels):
+                    site_gain[c * channels + ch] = row_gain[c]
+        line = flat_in[r]
+        dst = flat_out[r]
+        base = start + r * width
+        if smear:
+            for k in range(width):
+                value = line[k] * site_gain[k]
+                excess = max(value - one, zero)
+                dst[k] = min(value, one) + f * below[k]
+                below[k] += excess
+        else:
+            for k in range(width):
+                dst[k] = line[k] * site_gain[k]
+        if sigma > 0.0:
+            for k in range(width):
+                dst[k] += s * noise[base + k]
 
 
 def _signature(numba):  # noqa: ANN001, ANN202 - numba's types
@@ -53,4 +67,4 @@ def _signature(numba):  # noqa: ANN001, ANN202 - numba's types
     return t.void(image, image, fixed, t.boolean, t.float64, t.float64, table, t.int64)
 
 
-kernel = lazy_kernel(_expose, _signature, "the CCD traits")
+kernel = lazy_kernel(_expose, _signature, "the CCD traits", fastmath=True)
