@@ -422,8 +422,9 @@ is up, then a summary line every 30 s.""")
     run.add_argument("--config", metavar="FILE", help=CONFIG_HELP)
     run.add_argument("--duration", type=float, metavar="S",
                      help="stop S seconds after the daemon is ready (every device streaming or "
-                          "failed its first attempt, or 10 s passed: the moment systemd is "
-                          "told READY=1); start-up does not count")
+                          "failed its first attempt, at the latest 10 s after the devices were "
+                          "opened: the moment systemd is told READY=1); start-up does not "
+                          "count")
     run.add_argument("--workers", action="store_true",
                      help="also run the config's [[worker]]s, each in its own process")
     _add_listen(run, tool=False)

@@ -2,7 +2,8 @@
 
 The main loop turns twice a second: it tells systemd ``READY=1`` once every device streams or
 has failed its first attempt (an absent device does not hold start-up hostage; at the latest
-after ``READY_TIMEOUT_S``), a one-line ``STATUS=``, and ``WATCHDOG=1`` only while healthy:
+``READY_TIMEOUT_S`` after the devices' supervisors started, since the twins' start-up before
+them can take that long on its own), a one-line ``STATUS=``, and ``WATCHDOG=1`` only while healthy:
 every supervisor thread checked in within ``HEARTBEAT_LIMIT_S`` and the Zenoh session is open.
 Diagnostics go out once a second per device, and at once when a device changes state.
 
@@ -88,9 +89,10 @@ def up_text(snapshots: Iterable[dict[str, Any]]) -> str:
 
 
 def slowest(snapshots: Iterable[dict[str, Any]]) -> dict[str, Any] | None:
-    """The device whose measured rate is the smallest fraction of its nominal one (devices
-    without a nominal rate are left out); None when no device has one."""
-    rated = [s for s in snapshots if s.get("nominal_hz")]
+    """The streaming device whose measured rate is the smallest fraction of its nominal one
+    (devices down are named as such; devices without a nominal rate are left out); None
+    when there is none."""
+    rated = [s for s in snapshots if s.get("nominal_hz") and s["state"] == STREAMING]
     return min(rated, key=lambda s: (s["rate_hz"] / s["nominal_hz"], s["name"]), default=None)
 
 
@@ -140,6 +142,7 @@ class Daemon:
         self.wait = wait or self.stop_event.wait
         self._ready_sent = False
         self.started_at = monotonic()
+        self.opened_at: float | None = None   # when the supervisors started (monotonic)
         self.ready_at: float | None = None   # when READY=1 went out (monotonic)
         self.warnings = RepeatLimiter(clock=monotonic)   # repeated warnings, counted
         self._summary_start: float | None = None   # the summary interval's start
@@ -181,6 +184,7 @@ class Daemon:
                                               self.effective_config))
         for supervisor in self.supervisors:
             supervisor.start()
+        self.opened_at = self.monotonic()
         self._diag_thread = threading.Thread(target=self._diagnostics_loop, name="diagnostics",
                                              daemon=True)
         self._diag_thread.start()
@@ -319,7 +323,8 @@ class Daemon:
         if not self._ready_sent:
             # Up = streaming, or the first attempt failed (absent devices are retried later).
             settled = all(d.state in (STREAMING, BACKOFF, STOPPED) for d in self.devices.values())
-            if settled or now - self.started_at > READY_TIMEOUT_S:
+            opened = self.started_at if self.opened_at is None else self.opened_at
+            if settled or now - opened > READY_TIMEOUT_S:
                 self._ready_sent = True
                 self.ready_at = now
                 self.notifier.ready(line)

@@ -224,10 +224,12 @@ def test_nominal_rates_come_from_the_kinds(fake_daemon):
 def test_the_summary_names_the_device_furthest_below_its_rate():
     snaps = [_device("sonar_a", "maxbotix", STREAMING, 19.0, 20.4, frames_good=900, drops=5),
              _device("laser", "sick_lms", STREAMING, 30.0, 37.5, frames_good=2000, drops=1),
-             _device("sonar_b", "maxbotix", BACKOFF, 0.0, None, frames_good=10, drops=0)]
+             _device("sonar_b", "maxbotix", BACKOFF, 0.0, 10.0, frames_good=10, drops=0)]
     line = summary_line(snaps, {"sonar_a": (300, 2), "laser": (875, 1)}, 30.0)
+    # sonar_b is down (named so), not the slowest; it counts from 0 (new since the last line)
     assert line == ("2/3 devices up (down: sonar_b BACKOFF); slowest laser 30.0 of 37.5 Hz; "
                     "last 30 s: 1735 frames, 3 dropped")
+    assert "slowest" not in summary_line(snaps[2:], {}, 30.0)
 
 
 def test_the_summary_is_logged_every_period(fake_daemon, caplog):
@@ -279,6 +281,18 @@ def test_duration_counts_from_the_ready_timeout_when_a_device_never_settles(fake
     daemon.run(duration_s=2.0)
     assert READY_TIMEOUT_S <= daemon.ready_at - started <= READY_TIMEOUT_S + 0.5
     assert clock.now == pytest.approx(daemon.ready_at + 2.0)
+
+
+def test_the_ready_timeout_counts_from_the_devices_opening(fake_daemon):
+    daemon, clock = fake_daemon
+    started = clock.now
+    clock.now += 20.0                       # the twins took 20 s to start (camera processes)
+    daemon.opened_at = clock.now
+    for runtime in daemon.devices.values():
+        runtime.state = OPENING
+    daemon.run(duration_s=1.0)
+    assert READY_TIMEOUT_S <= daemon.ready_at - daemon.opened_at <= READY_TIMEOUT_S + 0.5
+    assert daemon.ready_at - started > 20.0
 
 
 def test_run_stops_at_a_deadline_as_a_reloaded_daemon_does(fake_daemon):
