@@ -42,8 +42,9 @@ Templates, as the kernel drivers register them:
   twin's ``trigger`` (``<root>/triggerN/{name,sampling_frequency}``, an hrtimer trigger as
   configfs makes it, default 100 Hz), and its ``sampling_frequency`` at enable is the scan
   rate. Each timer expiry converts the enabled channels at that instant and stamps the scan
-  with it (the kernel's ``iio_get_time_ns`` in the trigger handler comes microseconds after
-  the conversions); a late expiry does not catch up (``hrtimer_forward_now`` skips the
+  just after the conversions, as the kernel's ``iio_get_time_ns`` in the trigger handler
+  does (a stamp never precedes its inputs; conversions the twin's thread was preempted in
+  are done again); a late expiry does not catch up (``hrtimer_forward_now`` skips the
   missed periods).
 
 One-shot reads. A kernel computes ``_raw`` when it is read; so does the twin: every
@@ -204,6 +205,8 @@ ADS7950_VREF_MV = 2500                  # REFP of the board; the driver's range 
 HRTIMER_DEFAULT_HZ = 100                # iio-trig-hrtimer's sampling_frequency at creation
 ADS7950_STAMP_LAG_NS = 30_000           # conversion to stamp: the scan's SPI transfer (six
                                         # 16-bit words at 10 MHz) and the handler's return
+ADS7950_CONVERT_MAX_NS = 100_000        # the twin's conversions of one scan took longer:
+                                        # preempted, converted again (the chip: microseconds)
 _HRTIMER_RATE_RE = re.compile(r"^\s*(\d+)(?:\.(\d*))?\s*$")   # iio_str_to_fixpoint's form
 TEMPLATES = ("ads1015", "mcp3008", *ADS7950_BITS)
 
@@ -266,12 +269,19 @@ class FakeIioDevice:
 
     Each ``_raw`` FIFO has a server thread while the device is present; :meth:`remove` and
     :meth:`close` stop and join them (a reader blocked on a ``_raw`` then reads nothing).
+
+    ``clock`` (CLOCK_MONOTONIC ns, e.g. a test's clock shared with the session under test)
+    puts the buffer on a clock somebody else moves: :meth:`start` starts no thread for it,
+    and :meth:`run_until` does on the caller's thread what falls due up to an instant, each
+    scan converted and stamped at its own; the one-shot ``_raw`` reads stay on the real
+    clock. Without it the buffer runs on CLOCK_MONOTONIC, served by the thread.
     """
 
     def __init__(self, root: str, dev_dir: str, pins: AnalogInputs, template: str = "ads1015",
                  device_number: int = 0, sampling_frequency: float = 128.0, seed: int = 0,
                  gain_index: int = 2, vref_mv: int = 3300, file_rate_hz: float = 100.0,
-                 noise_lsb: float = 0.0, trigger: str = "") -> None:
+                 noise_lsb: float = 0.0, trigger: str = "",
+                 clock: Callable[[], int] | None = None) -> None:
         if template not in TEMPLATES:
             raise ValueError(f"unknown IIO template {template!r}; known: {', '.join(TEMPLATES)}")
         if template == "ads1015" and sampling_frequency not in ADS1115_RATES:
@@ -290,12 +300,15 @@ class FakeIioDevice:
         self.file_rate_hz = file_rate_hz
         self.noise_lsb = noise_lsb
         self.trigger = trigger
+        self.clock = clock or time.monotonic_ns
+        self._manual = clock is not None      # run_until moves the buffer, not the thread
         self._trigger_path = ""
         self._trigger_shown = ""
         self.errors: list[str] = []       # what the kernel would have refused, and why
         self.pushed_scans = 0
         self.dropped_scans = 0
         self.conversions = 0              # _raw reads answered with a code
+        self.waits_ns: list[int] = []     # the conversion wait of each (ads1015: usleep_range)
         self.busy_reads = 0               # _raw reads during a capture (EBUSY on a kernel)
         self._rng = random.Random(seed)
         self._channels = {"ads1015": ADS1015_CHANNELS, "mcp3008": MCP3008_CHANNELS}.get(
@@ -359,6 +372,9 @@ class FakeIioDevice:
                         with open(os.path.join(self.trigger_path, name), "w") as f:
                             f.write(text + "\n")
             self._stop.clear()
+            if self._manual:
+                self._ran_ns = self.clock()
+                return
             self._thread = threading.Thread(target=self._run, name=f"iio-{self.template}",
                                             daemon=True)
             self._thread.start()
@@ -401,7 +417,7 @@ class FakeIioDevice:
         """Probe-time state of the kernel driver."""
         self._pga = {ch.name: self.gain_index for ch in self._channels}
         self._rate = {ch.name: self.sampling_frequency for ch in self._channels}
-        now = time.monotonic_ns()
+        now = self.clock()
         # the ads1015 config register (MUX, PGA, data rate) as the chip holds it; probe sets
         # continuous mode and marks the conversion register invalid
         self._mux = (ADS1015_RESET_MUX, ADS1015_RESET_PGA, ADS1015_RESET_RATE)
@@ -644,6 +660,7 @@ class FakeIioDevice:
                 if stop.is_set():
                     return None
                 self.conversions += 1
+                self.waits_ns.append(0)
                 return f"{self._convert(channel, time.monotonic_ns())}\n".encode("ascii")
         with self._chip:                                        # ads1015_read_raw: data->lock
             with self._lock:
@@ -677,6 +694,7 @@ class FakeIioDevice:
                         return None
                     self._conv_invalid = False
                     self.conversions += 1
+                    self.waits_ns.append(wait_ns)
                     return f"{self._convert(channel, time.monotonic_ns())}\n".encode("ascii")
             finally:
                 with self._lock:                                # pm_runtime_put_autosuspend
@@ -689,6 +707,21 @@ class FakeIioDevice:
             self.errors.append(message)
 
     # -- the thread ------------------------------------------------------------------------
+
+    def run_until(self, until_ns: int) -> None:
+        """With a ``clock`` of the caller's: do what falls due after the last call up to
+        ``until_ns`` (scans, polls of ``enable`` and of the settings), each at its own
+        instant, as the thread would have on time."""
+        if not self._manual:
+            raise RuntimeError("run_until needs the clock given to FakeIioDevice")
+        now = max(self._ran_ns, self.clock())
+        while True:
+            with self._lock:
+                due = self._tick(now)
+            if due is None or due > until_ns:
+                break
+            now = max(due, now + 1)
+        self._ran_ns = max(self._ran_ns, until_ns)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -895,17 +928,31 @@ class FakeIioDevice:
     def _emit_ads7950(self, capture: _Capture, now: int, offset: int, limit: int) -> None:
         """The hrtimer fired (at ``now``, however late): one scan of every enabled channel
         at that instant, each word the chip's: channel address in bits 15-12, the code
-        left-justified in bits 11-0. The stamp is ``now`` + ``ADS7950_STAMP_LAG_NS``: the
-        kernel stamps after the scan's SPI transfer (iio_get_time_ns in
-        ti_ads7950_trigger_handler); the twin's conversions are Python and may be preempted,
-        so it stamps from the instant it converts at. A late timer does not catch up:
-        hrtimer_forward_now skips the missed periods and keeps the phase."""
+        left-justified in bits 11-0. The kernel stamps after the scan's SPI transfer
+        (iio_get_time_ns in ti_ads7950_trigger_handler), so a stamp never precedes what it
+        stamps and follows it by a few microseconds: the twin stamps
+        ``ADS7950_STAMP_LAG_NS`` after its conversions end. They are Python and read live
+        inputs (an emitter's GPIO), so a thread preempted in the middle of them would put
+        the inputs of one instant under the stamp of another: a scan whose conversions took
+        over ``ADS7950_CONVERT_MAX_NS`` is converted again, at the instant it resumed (as
+        a late timer; never on a clock the caller moves, where nothing is preempted). A late
+        timer does not catch up: hrtimer_forward_now skips the missed periods and keeps the
+        phase."""
         if capture.next_ns > now:
             return
         bits = ADS7950_BITS[self.template]
-        words = [(ch.scan_index << 12) | (self._convert(ch, now) << (12 - bits))
-                 for ch in capture.channels]
-        stamp = now + ADS7950_STAMP_LAG_NS
+        at = now if self._manual else time.monotonic_ns()
+        while True:
+            words = [(ch.scan_index << 12) | (self._convert(ch, at) << (12 - bits))
+                     for ch in capture.channels]
+            if self._manual:
+                done = at
+                break
+            done = time.monotonic_ns()
+            if done - at <= ADS7950_CONVERT_MAX_NS:
+                break
+            at = done
+        stamp = done + ADS7950_STAMP_LAG_NS
         scan = (capture.packer.pack(*words, stamp + offset) if capture.timestamp
                 else capture.packer.pack(*words))
         capture.next_ns = _forward(capture.next_ns, round(1e9 / capture.rate_sps), now)

@@ -1,4 +1,4 @@
-"""Shared test helpers: free ports, waiting on conditions with deadlines."""
+"""Shared test helpers: free ports, waiting on conditions with deadlines, a clock the tests move."""
 
 from __future__ import annotations
 
@@ -34,6 +34,26 @@ def wait_for(condition: Callable[[], object], timeout: float, what: str = "condi
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
         tick.wait(0.02)
+
+
+class SharedClock:
+    """CLOCK_MONOTONIC [ns] as a session and the twins behind it all see it, moved only by
+    :meth:`sleep` (given to the session as its wait): a wait runs each twin (``run_until``)
+    up to the instant it ends, so the twins are never late, and a wake-up is late only when
+    the test makes it so. Nothing depends on how busy the machine is."""
+
+    def __init__(self) -> None:
+        self.now_ns = time.monotonic_ns()
+        self.twins: list = []
+
+    def __call__(self) -> int:
+        return self.now_ns
+
+    def sleep(self, seconds: float) -> None:
+        until = self.now_ns + round(seconds * 1e9)
+        for twin in self.twins:
+            twin.run_until(until)
+        self.now_ns = max(self.now_ns, until)
 
 
 @pytest.fixture

@@ -137,12 +137,17 @@ class _Window:
 
 
 class PsdStreamSession:
-    """Measures every PSD on one streaming converter, ``rate_hz`` times a second."""
+    """Measures every PSD on one streaming converter, ``rate_hz`` times a second.
+
+    ``clock`` (CLOCK_MONOTONIC ns) and ``sleep`` are the session's time and its waits at the
+    slot boundaries (``stop.wait`` its waits past ``MAX_BLOCK_S``): a test moves one clock
+    for them and the converter's twin, and makes a wake-up late on purpose."""
 
     def __init__(self, adc: ScanStream, sensors: Sequence[PsdSensor], rate_hz: float,
                  settle_s: float, scan_rate_sps: float, together: bool = False,
                  pulse_s: float = 0.0, stop: threading.Event | None = None,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] = time.sleep,
+                 clock: Callable[[], int] = time.monotonic_ns) -> None:
         self.adc = adc
         self.sensors = list(sensors)
         self.channels = tuple(s.name for s in sensors)
@@ -164,6 +169,7 @@ class PsdStreamSession:
         self.period_ns = 1e9 / scan_rate_sps
         self.stop = stop or threading.Event()
         self.sleep = sleep
+        self.clock = clock
         wired: list[str] = []
         for sensor in self.sensors:
             for channel in (sensor.channel1, sensor.channel2):
@@ -220,7 +226,7 @@ class PsdStreamSession:
         except Exception:
             self.close()
             raise
-        now = time.monotonic_ns()
+        now = self.clock()
         self._windows = [self._window(0, 0, now)]
         self._slot, self._cycle = 0, 0
         self._next_ns = now + self.slot_ns[0]
@@ -249,9 +255,9 @@ class PsdStreamSession:
         windows and return the measurements those windows complete. One read a cycle: the
         kernel buffer holds the cycle's scans meanwhile. [] when stopped, and after
         ``MAX_BLOCK_S`` of a longer wait (the next call goes on with the cycle)."""
-        give_up_ns = time.monotonic_ns() + int(MAX_BLOCK_S * 1e9)
+        give_up_ns = self.clock() + int(MAX_BLOCK_S * 1e9)
         while True:
-            now = time.monotonic_ns()
+            now = self.clock()
             wait_ns = self._next_ns - now
             if wait_ns > 0:
                 if self._next_ns > give_up_ns:
@@ -271,11 +277,11 @@ class PsdStreamSession:
         window; returns the clock after the switch [ns]."""
         slot = (self._slot + 1) % self.slots
         cycle = self._cycle + (slot == 0)
-        t0 = time.monotonic_ns()
+        t0 = self.clock()
         try:
             self._switch(slot)
         finally:
-            t1 = time.monotonic_ns()
+            t1 = self.clock()
             self._windows[-1].end_ns = t0
             self._windows.append(self._window(cycle, slot, t1 + self.guard_ns))
             self._slot, self._cycle = slot, cycle
@@ -387,7 +393,7 @@ class PsdStreamSession:
         clipped = any(window.clipped[a] or window.clipped[b] for window in (on, before, after))
         r = sensor.transimpedance_ohm
         reading = interpret(sensor, (lit[a] - off1) / r, (lit[b] - off2) / r, (off1 + off2) / r,
-                            clipped, True, sensor.temperature_c(), stamp, time.monotonic_ns())
+                            clipped, True, sensor.temperature_c(), stamp, self.clock())
         count_reading(self._stats[sensor.name], reading)
         return reading
 
@@ -412,7 +418,7 @@ class PsdStreamSession:
             dark1, dark2 = sensor.dark.at(temperature)
             r = sensor.transimpedance_ohm
             reading = interpret(sensor, v1 / r - dark1, v2 / r - dark2, dark1 + dark2, clipped,
-                                False, temperature, stamp, time.monotonic_ns())
+                                False, temperature, stamp, self.clock())
             count_reading(self._stats[sensor.name], reading)
             out.append(Measurement(sensor.name, reading))
         return out

@@ -22,7 +22,7 @@ from drivers.adc.iio import (
 from drivers.errors import DeviceNotFound, ProtocolError, TransportError
 from sims.analog import AnalogInputs
 from sims.iio_tree import FakeIioDevice
-from tests.conftest import wait_for
+from tests.conftest import SharedClock, wait_for
 
 ADS_LSB_V = 2.048 / 32768          # PGA +-2.048 V (gain index 2)
 MCP_LSB_V = 3.3 / 1024
@@ -367,27 +367,28 @@ def _collect(adc, count, timeout_s=5.0):
     return samples
 
 
-def test_buffered_capture_at_860_sps(ads, open_adc):
-    adc = open_adc(ads, trigger="hrtimer0")
-    adc.start_stream(("voltage0",), 860)
-    first = _collect(adc, 1)
-    start = time.monotonic()
-    samples = first + _collect(adc, 172)             # 0.2 s worth
-    while time.monotonic() - start < 0.25:
-        samples += adc.read_stream(0.05)
-    elapsed = time.monotonic() - start
-    received = len(samples) - len(first)
-    assert 0.6 * 860 * elapsed < received < 1.3 * 860 * elapsed + 10
-    stamps = np.array([s.stamp_mono_ns for s in samples])
-    assert np.all(np.diff(stamps) > 0)
-    assert np.all(np.abs(np.diff(stamps) - 1e9 / 860) <= 1)     # spaced 1/rate
-    assert 0 < time.monotonic_ns() - stamps[-1] < 1e9            # CLOCK_MONOTONIC, recent
-    assert {s.channel for s in samples} == {"voltage0"}
-    assert all(abs(s.volts - 1.0) <= ADS_LSB_V and not s.saturated for s in samples)
-    with open(os.path.join(ads.path, "current_timestamp_clock")) as handle:
-        assert handle.read().strip() == "monotonic"
-    adc.stop_stream()
-    wait_for(lambda: not ads.capturing, 2, "the capture to stop")
+def test_buffered_capture_at_860_sps(tmp_path, pins, open_adc):
+    clock = SharedClock()       # the twin's scans on a clock the test moves: each on time
+    with FakeIioDevice(str(tmp_path / "iio"), str(tmp_path / "dev"), pins,
+                       clock=clock) as ads:
+        clock.twins.append(ads)
+        adc = open_adc(ads, trigger="hrtimer0")
+        adc.start_stream(("voltage0",), 860)
+        started = clock()
+        clock.sleep(0.25)
+        samples = []
+        while chunk := adc.read_stream(0):
+            samples += chunk
+        # every scan of the 0.25 s, none lost, each stamped at its instant: spaced 1/rate
+        assert [s.stamp_mono_ns for s in samples] == [started + round(k * 1e9 / 860)
+                                                      for k in range(1, 216)]
+        assert {s.channel for s in samples} == {"voltage0"}
+        assert all(abs(s.volts - 1.0) <= ADS_LSB_V and not s.saturated for s in samples)
+        with open(os.path.join(ads.path, "current_timestamp_clock")) as handle:
+            assert handle.read().strip() == "monotonic"
+        adc.stop_stream()
+        clock.sleep(0.01)
+        assert not ads.capturing
 
 
 def test_realtime_stamps_are_mapped_to_monotonic(ads, open_adc):

@@ -7,7 +7,6 @@ import errno
 import os
 import select
 import stat
-import statistics
 import struct
 import sys
 import threading
@@ -17,8 +16,15 @@ import pytest
 
 from drivers.adc.iio import IioAdc
 from sims.analog import AnalogInputs
-from sims.iio_tree import FakeIioDevice, ads1015_conv_time_us, format_fractional_log2, kstrtobool
-from tests.conftest import wait_for
+from sims.iio_tree import (
+    ADS7950_CONVERT_MAX_NS,
+    ADS7950_STAMP_LAG_NS,
+    FakeIioDevice,
+    ads1015_conv_time_us,
+    format_fractional_log2,
+    kstrtobool,
+)
+from tests.conftest import SharedClock, wait_for
 
 ENDIAN = "le" if sys.byteorder == "little" else "be"
 
@@ -210,6 +216,7 @@ def test_ads1015_channel_change_waits_two_conversions_plus_10_percent(make, pins
     first_ns = ads1015_conv_time_us(128, 860) * 1000        # from the reset value's 128 SPS
     code, elapsed = _timed_read(adc, "voltage1")
     assert code == 4000 and elapsed >= first_ns
+    assert fake.waits_ns == [first_ns]
     changes = []
     for _ in range(10):
         start = time.monotonic_ns()
@@ -219,15 +226,13 @@ def test_ads1015_channel_change_waits_two_conversions_plus_10_percent(make, pins
         changes.append(elapsed)
         changes.append(_timed_read(adc, "voltage1")[1])
     assert min(changes) >= conv_ns
-    assert statistics.median(changes) < 20 * conv_ns
-    same = []
+    assert fake.waits_ns[1:] == [conv_ns] * 20              # each change: the full wait
     for _ in range(20):
         start = time.monotonic_ns()
         code, elapsed = _timed_read(adc, "voltage0")
         end = time.monotonic_ns()
         assert code == 16000 and start <= recorder.sampled[-1] <= end
-        same.append(elapsed)
-    assert statistics.median(same) < 0.5 * conv_ns          # the latest conversion, at once
+    assert fake.waits_ns[21:] == [conv_ns] + [0] * 19       # then the latest conversion, at once
 
 
 def test_ads1015_scale_change_on_the_same_channel_reprograms_too(make, open_adc):
@@ -247,10 +252,13 @@ def test_ads1015_wakes_from_autosuspend_with_a_full_wait(make, open_adc, monkeyp
     adc = open_adc(fake)
     adc.read("voltage0")
     conv_ns = ads1015_conv_time_us(860, 860) * 1000
-    assert statistics.median(_timed_read(adc, "voltage0")[1] for _ in range(5)) < conv_ns / 2
+    for _ in range(5):
+        adc.read("voltage0")
+    assert fake.waits_ns[1:] == [0] * 5                     # awake: the latest conversion
     idle_from = time.monotonic_ns()
     wait_for(lambda: time.monotonic_ns() > idle_from + 150_000_000, 2, "the autosuspend")
     assert _timed_read(adc, "voltage0")[1] >= conv_ns       # resumed: conv_invalid
+    assert fake.waits_ns[-1] == conv_ns
 
 
 def test_ads1015_readers_of_two_channels_wait_for_each_other(make):
@@ -280,16 +288,14 @@ def test_mcp3008_converts_at_the_read_without_waiting(make, pins, open_adc):
     recorder = Recorder(1.0)
     pins.connect(0, recorder)
     adc = open_adc(fake)
-    elapsed = []
     for channel in ("voltage0", "voltage1") * 10:
         start = time.monotonic_ns()
-        code, took = _timed_read(adc, channel)
+        code, _ = _timed_read(adc, channel)
         end = time.monotonic_ns()
         assert code == (205 if channel == "voltage0" else 51)
         if channel == "voltage0":
             assert start <= recorder.sampled[-1] <= end   # sampled during the read
-        elapsed.append(took)
-    assert statistics.median(elapsed) < 1_000_000           # an SPI transfer, not a 1/DR wait
+    assert fake.waits_ns == [0] * 20                        # an SPI transfer, not a 1/DR wait
 
 
 def test_reader_that_closes_without_reading_does_not_disturb_the_next(make):
@@ -481,9 +487,8 @@ def _iio_threads():
 def test_remove_restore_and_close_release_blocked_readers(make):
     fake = make(sampling_frequency=8)
     threads, outcomes = _start_blocked_readers(fake)
-    start = time.monotonic()
     fake.remove()
-    assert time.monotonic() - start < 0.5
+    assert not any("did not stop" in e for e in fake.errors)      # none waited out
     for thread in threads:
         thread.join(2)
         assert not thread.is_alive()
@@ -493,9 +498,8 @@ def test_remove_restore_and_close_release_blocked_readers(make):
     fake.restore()
     assert _raw(fake, "voltage3") == "8000\n"
     threads, outcomes = _start_blocked_readers(fake)
-    start = time.monotonic()
     fake.close()
-    assert time.monotonic() - start < 0.5
+    assert not any("did not stop" in e for e in fake.errors)
     for thread in threads:
         thread.join(2)
         assert not thread.is_alive()
@@ -504,14 +508,13 @@ def test_remove_restore_and_close_release_blocked_readers(make):
     assert not os.path.exists(fake.path)
 
 
-def test_close_is_quick_and_leaves_no_threads(make):
+def test_close_stops_every_server_and_leaves_no_threads(make):
     for template in ("ads1015", "mcp3008"):
         fake = make(template=template)
         assert len(_iio_threads()) == 1 + (8 if template == "ads1015" else 16)
         _raw(fake, "voltage0")
-        start = time.monotonic()
         fake.close()
-        assert time.monotonic() - start < 0.5
+        assert not any("did not stop" in e for e in fake.errors)    # none waited out
         assert _iio_threads() == []
 
 
@@ -526,7 +529,9 @@ def test_constructor_checks():
 @pytest.mark.parametrize(("template", "bits"), [("ads7950", 12), ("ads7954", 10),
                                                 ("ads7958", 8)])
 def test_ads7950_family_tree_scans_and_trigger(make, template, bits):
-    fake = make(template=template, trigger="t0")
+    clock = SharedClock()
+    fake = make(template=template, trigger="t0", clock=clock)
+    clock.twins.append(fake)
     shift = 12 - bits
     assert _read(fake, "name") == f"{template}\n"
     assert _read(fake, "in_voltage_scale") == f"{format_fraction(5000, 2**bits - 1)}\n"
@@ -548,7 +553,9 @@ def test_ads7950_family_tree_scans_and_trigger(make, template, bits):
     fd = os.open(fake.char_device, os.O_RDONLY | os.O_NONBLOCK)
     try:
         _write(fake, "buffer0/enable", "1\n")
-        wait_for(lambda: fake.queued_scans >= 20, 5, "scans")
+        enabled_ns = clock()
+        clock.sleep(0.041)              # seen at once; a scan every 2 ms from 2 ms on
+        assert fake.queued_scans == 20
         data = os.read(fd, 16 * 20)
     finally:
         os.close(fd)
@@ -558,8 +565,45 @@ def test_ads7950_family_tree_scans_and_trigger(make, template, bits):
         assert word0 >> 12 == 0 and word1 >> 12 == 1
         assert (word0 & 0xFFF) >> shift == round(1.0 / (5.0 / 2**bits))
         assert (word1 & 0xFFF) >> shift == round(0.25 / (5.0 / 2**bits))
-    periods = [b[2] - a[2] for a, b in zip(scans, scans[1:], strict=False)]
-    assert statistics.median(periods) == pytest.approx(2e6, rel=0.1)     # 500 scans/s
+    # 500 scans/s, each stamped as the kernel does: after its transfer
+    assert [stamp for _, _, stamp in scans] == [
+        enabled_ns + 2_000_000 * k + ADS7950_STAMP_LAG_NS for k in range(1, 21)]
+
+
+def test_ads7950_stamps_a_scan_after_the_inputs_it_converted(make, pins):
+    """The twin's conversions are Python: one held up (its thread preempted) between the
+    hrtimer's instant and the inputs it reads is converted again, so that no stamp precedes
+    what it stamps (a session sorts scans into emitter-on and -off windows by their stamps)
+    nor follows it by more than the chip's lag and the longest conversion kept."""
+    read_ns = []
+
+    def held_once(mono_ns):
+        if len(read_ns) == 10:
+            time.sleep(0.003)           # the 11th scan's conversion preempted for 3 ms
+        read_ns.append(time.monotonic_ns())
+        return 1.0
+
+    pins.connect(0, held_once)
+    fake = make(template="ads7950", trigger="t0")
+    with open(os.path.join(fake.root, "trigger0", "sampling_frequency"), "w") as f:
+        f.write("500\n")
+    for name in ("voltage0", "timestamp"):
+        _write(fake, f"buffer0/in_{name}_en", "1\n")
+    _write(fake, "trigger/current_trigger", "t0\n")
+    _write(fake, "current_timestamp_clock", "monotonic\n")
+    _write(fake, "buffer0/length", "64\n")
+    fd = os.open(fake.char_device, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        _write(fake, "buffer0/enable", "1\n")
+        wait_for(lambda: fake.queued_scans >= 20, 5, "scans")
+        data = os.read(fd, 16 * 20)
+    finally:
+        os.close(fd)
+    stamps = [stamp for _, stamp in struct.iter_unpack("=H6xq", data)]
+    assert len(read_ns) > len(stamps)          # the held conversion done again
+    longest = ADS7950_CONVERT_MAX_NS + ADS7950_STAMP_LAG_NS
+    for stamp in stamps:
+        assert any(stamp - longest <= t <= stamp for t in read_ns), stamp
 
 
 def format_fraction(numerator, denominator):
