@@ -1,0 +1,134 @@
+"""Figures the tests leave to the machine: how late the daemon's threads wake on this machine
+and what that costs, where the tests make lateness on purpose (on a clock they move) and
+assert exact behaviour.
+
+* PSD session beside a busy thread: a buffered PSD session (two pulsed heads on one ti-ads7950
+  twin, 50 Hz, three slots of 6.7 ms), the twin's thread and a CPU-bound thread in one
+  process, as in the daemon; over ``CYCLES`` cycles: how late each slot boundary's wake-up
+  was (p50, p99, max), the cycles measured and skipped (a window squeezed under half its
+  length), the schedule restarts (a wake-up a slot late); alone, beside the busy thread with
+  the daemon's hand-off of the interpreter (``acquisition.threads``, 0.25 ms), and with
+  Python's default 5 ms. Baseline: the session alone. Target: beside the busy thread at
+  0.25 ms, >= 95 % of the cycles measured (at 5 ms it measured none: the reason for the
+  daemon's setting). tests/drivers/test_psd_stream.py asserts what a given lateness costs.
+
+Run: ``python -m bench.timing_figures`` (figures vary with what else the machine runs).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import threading
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from acquisition.threads import SWITCH_INTERVAL_S  # noqa: E402
+from bench.common import percentile  # noqa: E402
+from drivers.adc.iio import IioAdc  # noqa: E402
+from drivers.gpio import GpioLine  # noqa: E402
+from drivers.psd.position import DarkCurrent, Triangulation  # noqa: E402
+from drivers.psd.psd_session import PsdSensor  # noqa: E402
+from drivers.psd.psd_stream import PsdStreamSession  # noqa: E402
+from sims.analog import AnalogInputs  # noqa: E402
+from sims.iio_tree import FakeIioDevice  # noqa: E402
+from sims.psd_physics import PsdHead  # noqa: E402
+from sims.world import Pose2D, World  # noqa: E402
+
+CYCLES = 250
+GEOMETRY = Triangulation(baseline_m=0.08, focal_length_m=0.025, psd_offset_m=0.0033)
+TRIGGER = "percept-1khz"
+
+
+def _gpio(root: str, n: int) -> tuple[str, object]:
+    path = f"{root}/gpio{n}/value"
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        f.write("0\n")
+
+    def on() -> bool:
+        with open(path, "rb") as f:
+            return f.read(1) == b"1"
+
+    return path, on
+
+
+def psd_cycles(tmp: str, busy: bool, switch_s: float) -> dict:
+    """One session over ``CYCLES`` cycles: wake-up lateness [ms] and the counters."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(switch_s)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            sum(range(1000))
+
+    pins = AnalogInputs(seed=2)
+    world = World([[1.5, -5.0, 1.5, 5.0], [-0.8, -5.0, -0.8, 5.0]])
+    fake = FakeIioDevice(f"{tmp}/sys", f"{tmp}/dev", pins, template="ads7950", trigger=TRIGGER)
+    sensors = []
+    for k, yaw in enumerate((0.0, 180.0)):
+        path, on = _gpio(f"{tmp}/gpio", 17 + k)
+        head = PsdHead(world, Pose2D.from_degrees(0, 0, yaw), GEOMETRY, length_m=0.006,
+                       transimpedance_ohm=470e3, emitter_on=on, seed=10 + k, start_mono_ns=0)
+        pins.connect(2 * k, head.source(1))
+        pins.connect(2 * k + 1, head.source(2))
+        sensors.append(PsdSensor(f"psd{k}", f"voltage{2 * k}", f"voltage{2 * k + 1}", 0.006,
+                                 470e3, DarkCurrent(), 20e-9, 1e-6, GEOMETRY, GpioLine(path)))
+    adc = IioAdc("ads7950", iio_root=f"{tmp}/sys", dev_dir=f"{tmp}/dev", trigger=TRIGGER)
+    late_ms: list[float] = []
+
+    def sleep(seconds: float) -> None:
+        until = time.monotonic_ns() + seconds * 1e9
+        time.sleep(seconds)
+        late_ms.append((time.monotonic_ns() - until) / 1e6)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    fake.start()
+    try:
+        if busy:
+            spinner.start()
+        session = PsdStreamSession(adc, sensors, 50.0, 0.0003, 1000.0, sleep=sleep,
+                                   stop=threading.Event())
+        session.open()
+        readings = 0
+        try:
+            for _ in range(CYCLES):
+                readings += len(session.poll())
+        finally:
+            session.close()
+    finally:
+        stop.set()
+        if busy:
+            spinner.join()
+        fake.close()
+        sys.setswitchinterval(previous)
+    extra = [session.stats(s.name).extra for s in sensors]
+    return {"late_ms": late_ms, "measured": readings / len(sensors),
+            "skipped": sum(e["bad_windows"] for e in extra) / len(sensors),
+            "restarts": extra[0]["overruns"]}
+
+
+def main() -> None:
+    print(f"PSD session, two pulsed heads at 50 Hz, {CYCLES} cycles in one process "
+          "(wake-up lateness at the slot boundaries)")
+    print(f"  {'':<44} {'p50':>7} {'p99':>7} {'max':>7}  measured  skipped  restarts")
+    for label, busy, switch_s in (
+            ("alone (baseline)", False, SWITCH_INTERVAL_S),
+            (f"busy thread beside, {SWITCH_INTERVAL_S * 1e3:g} ms hand-off (daemon)", True,
+             SWITCH_INTERVAL_S),
+            ("busy thread beside, 5 ms hand-off (Python's)", True, 0.005)):
+        with tempfile.TemporaryDirectory(prefix="percept-timing-") as tmp:
+            r = psd_cycles(tmp, busy, switch_s)
+        late = r["late_ms"]
+        share = r["measured"] / (CYCLES - 1)
+        print(f"  {label:<44} {percentile(late, 50):>6.2f}  {percentile(late, 99):>6.2f}  "
+              f"{max(late):>6.2f}  {r['measured']:>5.0f} ({100 * share:3.0f} %)  "
+              f"{r['skipped']:>6.0f}  {r['restarts']:>7}")
+    print("  target: beside a busy thread with the daemon's hand-off, >= 95 % measured")
+
+
+if __name__ == "__main__":
+    main()
