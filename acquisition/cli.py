@@ -469,7 +469,9 @@ frames good and bad, drops, reconnects, age of the last measurement, last error.
     worker = _command(sub, "worker", "run a processing worker on the bus", """\
 Run one processing worker as a Zenoh client of the daemon. SIGHUP re-reads the config.""")
     worker.add_argument("name", help="a [[worker]] name of the config, or a worker kind")
-    worker.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
+    worker.add_argument("--config", metavar="FILE",
+                        help="config with the [[worker]] and the [bus] to connect to "
+                             "(default: the built-in robot's)")
     worker.add_argument("--duration", type=float, metavar="S",
                         help="stop after S seconds (default: run until stopped)")
     _add_listen(worker)
