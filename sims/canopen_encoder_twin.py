@@ -63,8 +63,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import can
 import canopen
 from canopen.sdo import SdoAbortedError
+
+from sims.can_time import bus_timestamp
 
 EDS_PATH = str(Path(__file__).parents[1] / "drivers" / "can" / "cia406.eds")
 
@@ -87,6 +90,23 @@ BIT_DIRECTION = 0x0001  # 6000 bit 0: code sequence, set = counter-clockwise inc
 BIT_SCALING = 0x0004  # 6000 bit 2: scaling function enabled
 SPEED_WINDOW_NS = 10_000_000
 TPDOS = (1, 2)
+
+
+class _StampedNetwork(canopen.Network):
+    """canopen's network on a virtual channel opened with ``preserve_timestamps``: every frame
+    stamped with when the node sent it, a PDO with when it read the position it carries
+    (sims.can_time)."""
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False,
+                     mono_ns: int | None = None) -> None:
+        if not self.bus:
+            raise RuntimeError("Not connected to CAN bus")
+        stamp = bus_timestamp(time.monotonic_ns() if mono_ns is None else mono_ns)
+        msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data,
+                          is_remote_frame=remote, timestamp=stamp)
+        with self.send_lock:
+            self.bus.send(msg)
+        self.check()
 
 
 class CanopenEncoderTwin:
@@ -117,16 +137,16 @@ class CanopenEncoderTwin:
         self._resched_tpdo = False
         self._stopping = False
         self._thread: threading.Thread | None = None
-        self.network: canopen.Network | None = None
+        self.network: _StampedNetwork | None = None
         self.node: canopen.LocalNode | None = None
 
     # -- life cycle ----------------------------------------------------------------------
 
     def start(self) -> None:
         od = canopen.import_od(self.eds_path, self.node_id)
-        net = canopen.Network()
+        net = _StampedNetwork()
         net.NOTIFIER_CYCLE = 0.05  # canopen's 1 s read timeout would make close() take 1 s
-        net.connect(interface="virtual", channel=self.bus_channel)
+        net.connect(interface="virtual", channel=self.bus_channel, preserve_timestamps=True)
         node = net.create_node(self.node_id, od)
         # Take NMT, heartbeat and SDO gating away from canopen (see the module docstring).
         net.unsubscribe(0, node.nmt.on_command)
@@ -372,7 +392,7 @@ class CanopenEncoderTwin:
         if self.rng.random() < self._drop_rate:
             self.tpdos_dropped += 1
             return
-        self.network.send_message(cob_id & 0x7FF, bytes(payload))
+        self.network.send_message(cob_id & 0x7FF, bytes(payload), mono_ns=now)
         self.tpdos_sent += 1
 
     def _run(self) -> None:

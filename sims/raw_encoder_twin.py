@@ -28,6 +28,7 @@ from collections.abc import Callable
 import can
 
 from drivers.can.raw_frame import RawLayout
+from sims.can_time import bus_timestamp
 from sims.encoder_disc import AbsoluteDisc, QuadratureDisc
 
 
@@ -47,7 +48,9 @@ class RawEncoderTwin(threading.Thread):
         self.boundary_rate = boundary_rate
         self.scale_error = scale_error
         self.rng = random.Random(seed)
-        self.bus = can.Bus(interface="virtual", channel=bus_channel, receive_own_messages=False)
+        # frames stamped with the instant the node read its disc (sims.can_time)
+        self.bus = can.Bus(interface="virtual", channel=bus_channel, receive_own_messages=False,
+                           preserve_timestamps=True)
         self.stop_event = threading.Event()
         self.frames_sent = 0
         self.dropped = 0
@@ -88,7 +91,8 @@ class RawEncoderTwin(threading.Thread):
                 continue
             data = self.layout.insert(self.code(now))
             message = can.Message(arbitration_id=self.layout.can_id,
-                                  is_extended_id=self.layout.extended, data=data)
+                                  is_extended_id=self.layout.extended, data=data,
+                                  timestamp=bus_timestamp(now))
             try:
                 self.bus.send(message)
                 self.frames_sent += 1

@@ -80,6 +80,7 @@ import time
 
 import can
 
+from sims.can_time import bus_mono_s
 from sims.pty_line import PtyLine
 
 CR = b"\r"
@@ -143,7 +144,6 @@ class SlcanAdapter(threading.Thread):
         self.stop_event = threading.Event()
         self._lock = threading.Lock()  # adapter state, from the thread and from fault calls
         self._t0 = time.monotonic()
-        self._wall_minus_mono = time.time() - time.monotonic()
         self._pending = bytearray()  # bytes the pty could not take yet
         self._held: tuple[can.Message, float] | None = None  # received frame not yet due
         self._bus_time = 0.0  # monotonic time the bus is busy until
@@ -298,7 +298,7 @@ class SlcanAdapter(threading.Thread):
                 if msg.is_error_frame or msg.is_fd:
                     self.frames_dropped += 1
                     continue
-                arrival = msg.timestamp - self._wall_minus_mono
+                arrival = bus_mono_s(msg.timestamp)     # the node's send (sims.can_time)
                 start = max(self._bus_time, arrival)
                 done = start + frame_bits(msg.dlc, msg.is_extended_id,
                                           msg.is_remote_frame) / self._bus_rate()

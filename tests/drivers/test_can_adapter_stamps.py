@@ -18,6 +18,7 @@ from drivers.can import bus as can_bus
 from drivers.can.bus import BufferedSlcanBus, CanSettings, frame_tick, frame_wire_ns, open_bus
 from drivers.can.raw_frame import RawEncoderCodec, RawLayout
 from drivers.can.raw_session import RawEncoder, RawEncoderSession
+from sims.can_time import bus_timestamp
 from sims.encoder_disc import QuadratureDisc
 from sims.pty_line import PtyLine
 from sims.raw_encoder_twin import RawEncoderTwin
@@ -27,6 +28,10 @@ from tests.conftest import wait_for
 RATE = 5.0           # rev/s: the twins' shafts turn at a constant rate from T0
 COUNTS = 4096        # X4 counts a turn (1024 lines)
 PERIOD = 0.01
+# two adapter stamps (whole ms of a crystal 80 ppm fast, mapped back by the driver's estimate)
+# of frames measured some time apart are that far apart to within a tick, and the bus time of
+# a frame from another node that one of them may have waited behind
+TICK_NS = 1_050_000 + frame_wire_ns(8, False, 500_000)
 
 
 class Closer:
@@ -137,7 +142,7 @@ def test_a_late_reader_gets_each_frame_its_own_stamp(rig):
     wait_for(lambda: prompt.extend(m.value for m in session.poll()) or len(prompt) >= 150,
              10, "frames read at once")
     # ... then a late one: four frames of each encoder pile up before every read
-    late, gaps = [], []
+    late, pairs = [], []
     idle = threading.Event()
     for _ in range(12):
         sent = twin.frames_to_client
@@ -145,13 +150,17 @@ def test_a_late_reader_gets_each_frame_its_own_stamp(rig):
             idle.wait(0.002)
         batch = [m.value for m in session.poll()]
         for joint in ("n181", "n182"):
-            stamps = [r.stamp_mono_ns for r in batch if r.joint == joint]
-            gaps += [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+            mine = [r for r in batch if r.joint == joint]
+            pairs += zip(mine, mine[1:], strict=False)
         late += batch
-    assert len(gaps) >= 30
-    # one frame period apart, to the adapter's millisecond (was: 1 ns)
-    assert statistics.median(gaps) == pytest.approx(PERIOD * 1e9, abs=0.6e6)
-    assert min(gaps) > PERIOD * 1e9 - 2.5e6 and max(gaps) < PERIOD * 1e9 + 2.5e6
+    assert len(pairs) >= 30
+    # each frame stamped as far after the one before as it was measured after it (a period,
+    # whenever the node's thread was on time), to the adapter's millisecond (was: 1 ns)
+    for a, b in pairs:
+        apart = measured_at(t0, b.raw) - measured_at(t0, a.raw)
+        assert abs((b.stamp_mono_ns - a.stamp_mono_ns) - apart) < TICK_NS, (a, b)
+    assert sum(measured_at(t0, b.raw) - measured_at(t0, a.raw) for a, b in pairs) > \
+        len(pairs) / 2 * PERIOD * 1e9
     errors = [r.stamp_mono_ns - measured_at(t0, r.raw) for r in late]
     # within the adapter's resolution of when the node measured (receive time: 10-40 ms)
     assert statistics.median(abs(e) for e in errors) < 1.5e6
@@ -199,11 +208,13 @@ def test_python_cans_reader_gives_the_adapters_reception_as_the_timestamp(rig):
     twin = adapter()
     bus = keep.bus(BufferedSlcanBus(channel=link, bitrate=500_000, sleep_after_open=0,
                                     adapter_timestamps=True))
-    node = keep.bus(can.Bus(interface="virtual", channel=channel))
+    # a node that stamps its frames with when it sent them, as the node twins do
+    node = keep.bus(can.Bus(interface="virtual", channel=channel, preserve_timestamps=True))
 
     def send(k: int) -> int:
         at = time.monotonic_ns()
-        node.send(can.Message(arbitration_id=0x185, is_extended_id=False, data=bytes([k] * 8)))
+        node.send(can.Message(arbitration_id=0x185, is_extended_id=False, data=bytes([k] * 8),
+                              timestamp=bus_timestamp(at)))
         return at
 
     for k in range(30):    # read at once: the estimate learns the offset
@@ -224,7 +235,7 @@ def test_python_cans_reader_gives_the_adapters_reception_as_the_timestamp(rig):
     # the reader took them together; their stamps keep the spacing they were sent with
     spacing = [b - a for a, b in zip(sent, sent[1:], strict=False)]
     stamped = [b - a for a, b in zip(receptions, receptions[1:], strict=False)]
-    assert all(abs(s - t) < 2.5e6 for s, t in zip(spacing, stamped, strict=True))
+    assert all(abs(s - t) < TICK_NS for s, t in zip(spacing, stamped, strict=True))
 
 
 def test_canopen_pdos_read_in_one_batch_keep_their_own_stamps(rig):
@@ -266,10 +277,14 @@ def test_canopen_pdos_read_in_one_batch_keep_their_own_stamps(rig):
     batch: list = []
     wait_for(lambda: batch.extend(m.value for m in session.poll()) or len(batch) >= 6, 2.0,
              "the batch")
-    stamps = [r.stamp_mono_ns for r in batch[:6]]
-    gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-    # a period apart (receive times in the callback: tens of microseconds)
-    assert min(gaps) > PERIOD * 1e9 - 2.5e6 and max(gaps) < PERIOD * 1e9 + 2.5e6
+    def measured(r):
+        return t0 + r.position_rad / (math.tau * 2.0) * 1e9
+
+    # as far apart as they were measured, to the adapter's millisecond: a period whenever
+    # the node's thread was on time (receive times in the callback: tens of microseconds)
+    for a, b in zip(batch[:6], batch[1:6], strict=False):
+        apart = measured(b) - measured(a)
+        assert abs((b.stamp_mono_ns - a.stamp_mono_ns) - apart) < TICK_NS, (a, b)
+    assert measured(batch[5]) - measured(batch[0]) > 3 * PERIOD * 1e9
     for r in batch:
-        measured = t0 + r.position_rad / (math.tau * 2.0) * 1e9
-        assert abs(r.stamp_mono_ns - measured) < 4e6
+        assert abs(r.stamp_mono_ns - measured(r)) < 4e6
