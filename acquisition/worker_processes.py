@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -46,6 +47,7 @@ class WorkerProcesses:
         self.listen = listen
         self.verbose = verbose
         self.children: dict[str, subprocess.Popen] = {}
+        self._nice = {spec.name: spec.nice for spec in config.workers}
         self.started_at: dict[str, float] = {}
         self.restarts: dict[str, int] = {}
 
@@ -60,7 +62,11 @@ class WorkerProcesses:
         if self.verbose:
             argv.append("--verbose")
         with sigint_blocked():
-            self.children[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+            self.children[name] = child = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+        nice = self._nice.get(name, 0)
+        if nice:   # before its imports: nine workers starting must not starve the devices
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, child.pid, nice)
         self.started_at[name] = time.monotonic()
         log.debug("started worker %s, pid %d", name, self.children[name].pid)
 

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -36,7 +37,10 @@ def run_worker(name: str, config: Config, stop: threading.Event,
         known = sorted({*worker_kinds(), *(w.name for w in config.workers)})
         log.error("unknown worker %r (known: %s)", name, ", ".join(known))
         return 2
-    if spec.nice:
-        os.nice(spec.nice)      # best effort: acquisition keeps the CPU when it is short
+    if spec.nice > os.getpriority(os.PRIO_PROCESS, 0):
+        # best effort: acquisition keeps the CPU when it is short (the daemon sets it at
+        # spawn already; a worker started by hand sets it here)
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, spec.nice)
     worker = worker_class(spec.kind)(config, spec)
     return worker.run(stop, duration)

@@ -167,6 +167,9 @@ class GrabberStatus:
     error_frames: int = 0
 
 
+_ANNOUNCED: dict[str, str] = {}      # channel -> what it opened as, last time
+
+
 class FramegrabberSession:
     """One capture device, one published camera (``channel``)."""
 
@@ -259,9 +262,14 @@ class FramegrabberSession:
         self._pending = None
         self._partial: tuple[int, int] | None = None   # (sequence, parity) of a lone field
         self._last_frame_mono = time.monotonic()
-        log.info("%s: %s %dx%d %s %s, pixel aspect %s, %d buffers", self.channel, info.card,
-                 granted.width, granted.height, granted.fourcc, _field_name(granted.field),
-                 crop.pixelaspect, self.status.buffers)
+        opened = (f"{info.card} {granted.width}x{granted.height} {granted.fourcc} "
+                  f"{_field_name(granted.field)}, pixel aspect {crop.pixelaspect}, "
+                  f"{self.status.buffers} buffers")
+        # the first open of a channel in this format is news; a reopen after a stall is not
+        # (the supervisor already warned of the stall)
+        level = logging.DEBUG if _ANNOUNCED.get(self.channel) == opened else logging.INFO
+        _ANNOUNCED[self.channel] = opened
+        log.log(level, "%s: %s", self.channel, opened)
 
     def _window(self, native_width: int, scale_x: float) -> tuple[float, float] | None:
         """The 52 us analog picture in image columns: ``(first, width)``, from the sampling

@@ -7,6 +7,7 @@ import os
 import queue
 import signal
 import subprocess
+import sys
 import threading
 
 import pytest
@@ -109,3 +110,32 @@ def test_a_worker_the_daemon_started_ignores_sigint_and_stops_on_sigterm(router,
         seen.append(line)
     text = "".join(seen)
     assert "Traceback" not in text and "KeyboardInterrupt" not in text
+
+
+def _niceness(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as handle:
+        return int(handle.read().rsplit(")", 1)[1].split()[16])
+
+
+def test_a_worker_takes_its_niceness_before_it_imports_anything(tmp_path, monkeypatch):
+    # nine workers importing numpy, OpenCV and Zenoh at once must not starve the devices: the
+    # daemon lowers each one's priority right after the fork, not the worker after its imports
+    path = tmp_path / "nice.toml"
+    path.write_text('[bus]\nprefix = "nice"\nlisten = ["tcp/127.0.0.1:1"]\n\n'
+                    '[[worker]]\nname = "rf"\nkind = "range_filter"\nnice = 7\n')
+    config = load(str(path))
+    popen = subprocess.Popen
+
+    def spawn(argv, **kwargs):          # a child that waits before it imports percept
+        return popen([sys.executable, "-c", "import sys; sys.stdin.read()"],
+                     stdin=subprocess.PIPE)
+
+    monkeypatch.setattr(subprocess, "Popen", spawn)
+    workers = WorkerProcesses(config, str(path), None)
+    workers.start()
+    (child,) = workers.children.values()
+    try:
+        assert _niceness(child.pid) == 7
+    finally:
+        child.stdin.close()
+        child.wait(timeout=10)
