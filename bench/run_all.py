@@ -16,6 +16,7 @@ from bench import (  # noqa: E402
     flow,
     latency,
     processing,
+    robot,
     sick,
     stereo,
     video,
@@ -30,7 +31,8 @@ def main() -> None:
                          ("processing", processing), ("camera model, intruder, landmarks",
                                                       vision),
                          ("stereo", stereo), ("optic flow", flow),
-                         ("camera twin painting movers", camera_movers)):
+                         ("camera twin painting movers", camera_movers),
+                         ("the whole robot", robot)):
         print(f"== {name} ==", flush=True)
         module.main()
         print(flush=True)
