@@ -11,12 +11,20 @@ assert exact behaviour.
   Python's default 5 ms. Baseline: the session alone. Target: beside the busy thread at
   0.25 ms, >= 95 % of the cycles measured (at 5 ms it measured none: the reason for the
   daemon's setting). tests/drivers/test_psd_stream.py asserts what a given lateness costs.
+* SICK first-ray stamps: an LMS200 twin streaming 180 deg / 0.5 deg at 500 kBd over a pty,
+  read by the driver (``SickSession``) in this process: how far each scan's stamp is after
+  its first ray (p50, p99, max), alone and beside a busy thread. The driver only knows
+  when the final byte arrived: the figure is how late the reader thread gets it.
+  tests/sims/test_sick_twin.py asserts the stamp model to the nanosecond (the final byte's
+  arrival less mirror and wire time) and that no stamp precedes its scan. Target: p50
+  < 2 ms (was asserted in the test).
 
 Run: ``python -m bench.timing_figures`` (figures vary with what else the machine runs).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -38,6 +46,7 @@ from sims.psd_physics import PsdHead  # noqa: E402
 from sims.world import Pose2D, World  # noqa: E402
 
 CYCLES = 250
+SICK_SCANS = 150
 GEOMETRY = Triangulation(baseline_m=0.08, focal_length_m=0.025, psd_offset_m=0.0033)
 TRIGGER = "percept-1khz"
 
@@ -111,6 +120,51 @@ def psd_cycles(tmp: str, busy: bool, switch_s: float) -> dict:
             "restarts": extra[0]["overruns"]}
 
 
+def sick_stamp_errors_ms(tmp: str, busy: bool, n: int = SICK_SCANS) -> list[float]:
+    """Stamp minus first ray [ms] of ``n`` streamed scans through the driver."""
+    from drivers.sick.session import SickSession, SickSettings
+    from drivers.transport.serial import SerialPort, SerialSettings
+    from sims.faults import FaultPlan
+    from sims.pty_line import PtyLine
+    from sims.sick_twin import LMS200, SickTwin
+
+    world = World([[-5.0, 2.0, 5.0, 2.0]])
+    line = PtyLine(f"{tmp}/lidar")
+    twin = SickTwin("lidar", line, LMS200, world, Pose2D(0.0, 0.0, math.pi / 2),
+                    faults=FaultPlan(garbage_on_plug=False))
+    twin.boot_s = 0.0
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            sum(range(1000))
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    twin.start()
+    session = SickSession(SerialPort(line.link_path, SerialSettings(9600, 8, "N", 1)),
+                          SickSettings(boot_timeout_s=3.0), "lidar")
+    errors: list[float] = []
+    try:
+        session.open()
+        if busy:
+            spinner.start()
+        readings = []
+        while len(readings) < n:
+            readings += [m.value for m in session.poll()]
+        sent = list(twin.sent_scans)
+        for reading in readings[1:]:
+            i = twin.sent_index(reading.ranges, sent)
+            if i is not None:
+                errors.append((reading.stamp_mono_ns - sent[i].first_ray_ns) / 1e6)
+    finally:
+        stop.set()
+        if busy:
+            spinner.join()
+        session.close()
+        twin.close()
+    return errors
+
+
 def main() -> None:
     print(f"PSD session, two pulsed heads at 50 Hz, {CYCLES} cycles in one process "
           "(wake-up lateness at the slot boundaries)")
@@ -128,6 +182,15 @@ def main() -> None:
               f"{max(late):>6.2f}  {r['measured']:>5.0f} ({100 * share:3.0f} %)  "
               f"{r['skipped']:>6.0f}  {r['restarts']:>7}")
     print("  target: beside a busy thread with the daemon's hand-off, >= 95 % measured")
+    print(f"\nSICK LMS200 twin, 180 deg / 0.5 deg at 500 kBd over a pty, {SICK_SCANS} scans: "
+          "stamp after the first ray [ms]")
+    print(f"  {'':<44} {'p50':>7} {'p99':>7} {'max':>7}")
+    for label, busy in (("alone", False), ("busy thread beside", True)):
+        with tempfile.TemporaryDirectory(prefix="percept-timing-") as tmp:
+            errors = sick_stamp_errors_ms(tmp, busy)
+        print(f"  {label:<44} {percentile(errors, 50):>6.2f}  {percentile(errors, 99):>6.2f}  "
+              f"{max(errors):>6.2f}")
+    print("  target: p50 < 2 ms")
 
 
 if __name__ == "__main__":

@@ -82,6 +82,18 @@ PLS101 = SickModel("PLS101", "PLS101-312;V03.01", p.PASSWORD_PLS, 0.01, ((180, 5
                    0.0167, 11, (9600, 19200, 38400), True, False)
 
 
+@dataclass
+class SentScan:
+    """A streamed scan as the twin sent it: for tests that find which one a reading is."""
+
+    first_ray_ns: int           # mono ns of its first ray (the instant a stamp should give)
+    due_ns: int                 # its last ray, when its telegram was due to start
+    values: np.ndarray          # the raw B0 values
+    unit_m: float
+    telegram_bytes: int
+    final_ns: int | None = None     # when its final byte was written (None: not (yet) sent)
+
+
 class SickTwin(SerialTwin):
     """One scanner."""
 
@@ -111,6 +123,7 @@ class SickTwin(SerialTwin):
         self.lost_input_bytes = 0
         self.requests: list[int] = []   # commands received, for tests
         self.first_rays: list[int] = []  # mono ns of the first ray of each scan sent
+        self.sent_scans: list[SentScan] = []   # the last 256 streamed, oldest first
         self._sub_sweeps: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._power_cycle_requested = False
         self._mute_next_reply = False
@@ -145,14 +158,31 @@ class SickTwin(SerialTwin):
         return self.config.unit_m
 
     # --- replies -------------------------------------------------------------------------
-    def _reply(self, command: int, data: bytes = b"", status: int = 0x10) -> None:
+    def _reply(self, command: int, data: bytes = b"", status: int = 0x10) -> int | None:
+        """Send the reply telegram; its final byte's mono ns (None: not sent)."""
         if self._mute_next_reply:   # drop_reply: the command took effect, its reply is lost
             self._mute_next_reply = False
-            return
+            return None
         wire = bytearray(encode(Telegram(0x80 | self.address, command, data, status)))
         if self.faults.take("bad_crc"):
             wire[-1] ^= 0xA5
-        self.send(self.faults.apply(bytes(wire), b""))
+        return self.send(self.faults.apply(bytes(wire), b""))
+
+    def sent_index(self, ranges: np.ndarray, sent: list[SentScan] | None = None) -> int | None:
+        """Index in ``sent`` (default: :attr:`sent_scans` now; pass one copy for several
+        readings, as the list moves on) of the streamed scan a driver's reading with
+        ``ranges`` [m] came from (each scan's noise is its own, so its values name it), None
+        if none did: for tests, which cannot tell by a stamp (it says when the driver read
+        it, so how busy the machine was)."""
+        ranges = np.asarray(ranges, dtype=np.float32)
+        plain = np.isfinite(ranges)
+        if not plain.any():
+            return None
+        scans = self.sent_scans if sent is None else sent
+        found = [i for i, scan in enumerate(scans) if len(scan.values) == len(ranges)
+                 and np.array_equal(ranges[plain], scan.values[plain].astype(np.float32)
+                                    * np.float32(scan.unit_m))]
+        return found[0] if len(found) == 1 else None
 
     def _status_reply(self) -> p.StatusReply:
         angle, resolution = self.variant
@@ -225,14 +255,18 @@ class SickTwin(SerialTwin):
     def _scan_data(self, first_ray_ns: int | None = None) -> bytes:
         """B0 data of the scan whose first ray was at ``first_ray_ns`` (default: the scan
         completed now, what a request gets)."""
-        data = p.encode_scan(self.scan_values(first_ray_ns), self.unit_m)
+        return self._scan_bytes(self.scan_values(first_ray_ns))
+
+    def _scan_bytes(self, values: np.ndarray) -> bytes:
+        data = p.encode_scan(values, self.unit_m)
         if self.config.real_time_indices:
             data += bytes((self.scans_sent & 0xFF, self.scans_sent & 0xFF))
         return data
 
-    def _send_scan(self, data: bytes | None = None) -> None:
-        self._reply(p.SCAN, self._scan_data() if data is None else data)
+    def _send_scan(self, data: bytes | None = None) -> int | None:
+        final_ns = self._reply(p.SCAN, self._scan_data() if data is None else data)
         self.scans_sent += 1
+        return final_ns
 
     # --- the device loop -----------------------------------------------------------------
     def serve(self) -> None:
@@ -280,11 +314,16 @@ class SickTwin(SerialTwin):
         due = self._next_scan
         if not self.silenced:
             first_ray_ns = int(self.first_ray_s(due) * 1e9)
-            data = self._scan_data(first_ray_ns)
+            values = self.scan_values(first_ray_ns)
+            data = self._scan_bytes(values)
             if self.wait_until(due):
                 return
             self.first_rays = [*self.first_rays[-255:], first_ray_ns]
-            self._send_scan(data)
+            # listed before its first byte leaves: a reader may have it before send returns
+            sent = SentScan(first_ray_ns, int(due * 1e9), values, self.unit_m,
+                            p.telegram_bytes(len(values), len(data) - 2 - 2 * len(values)))
+            self.sent_scans = [*self.sent_scans[-255:], sent]
+            sent.final_ns = self._send_scan(data)
         behind = time.monotonic() - due
         skipped = max(0, math.floor(behind / period))
         self.scans_skipped += skipped

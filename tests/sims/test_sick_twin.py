@@ -60,6 +60,27 @@ def scans(session, n, timeout=10.0):
     return out
 
 
+def sent_indices(twin, readings):
+    """Where each reading is among the scans the twin streamed (``twin.sent_scans``), found
+    by its values, not by its stamp, which says when the driver read it and so how busy the
+    machine was."""
+    sent = list(twin.sent_scans)
+    index = [twin.sent_index(reading.ranges, sent) for reading in readings]
+    assert None not in index, index
+    return sent, index
+
+
+def assert_stamped_as_sent(twin, session, reading, scan):
+    """The driver's stamp of a scan: its final byte's arrival less what the twin's mirror
+    and wire put between that scan's first ray and its final byte on time (to the
+    nanosecond: a model error of even one byte's 20 us would show); and never before the
+    twin sent it. How late it is after that is the machine's (bench/timing_figures.py)."""
+    on_time = scan.due_ns - scan.first_ray_ns + scan.telegram_bytes * twin.byte_time_s * 1e9
+    assert reading.receive_mono_ns - reading.stamp_mono_ns == pytest.approx(on_time, abs=2)
+    # (the twin writes 1 ms of bytes at a time; the driver dates bytes back at the byte rate)
+    assert reading.stamp_mono_ns > scan.first_ray_ns - 1.5e6
+
+
 def test_full_start_up_to_500k_continuous(scanner):
     twin, session = scanner(boot_s=0.5)   # opened while the scanner still boots
     session.open()
@@ -71,10 +92,15 @@ def test_full_start_up_to_500k_continuous(scanner):
     assert {p.DEVICE_TYPE, p.STATUS, p.READ_CONFIG} <= set(order) and twin.mode == p.CONTINUOUS
     got = scans(session, 20)
     assert all(len(s.ranges) == 361 for s in got)
-    # 180 deg / 0.5 deg interlaced: complete scans at 37.5 Hz, every one of them at 500 kBd
-    stamps = [s.stamp_mono_ns for s in got]
-    assert np.median(np.diff(stamps)) / 1e9 == pytest.approx(2 / 75, rel=0.05)
-    assert twin.scans_skipped <= 1   # a preemption during a 14.6 ms send may cost one
+    # 180 deg / 0.5 deg interlaced: complete scans at 37.5 Hz, every one the twin sent at
+    # 500 kBd read, stamped with its first ray (the twin skips a scan only if its thread
+    # was preempted past one: a machine's figure)
+    sent, index = sent_indices(twin, got)
+    assert index == list(range(index[0], index[0] + 20))
+    for reading, i in zip(got, index, strict=True):
+        assert_stamped_as_sent(twin, session, reading, sent[i])
+    firsts = np.diff([sent[i].first_ray_ns for i in index]) / (2 / 75 * 1e9)
+    assert np.all(np.abs(firsts - np.round(firsts)) < 1e-6) and np.all(np.round(firsts) >= 1)
     s = got[-1]
     assert s.angle_min == 0.0 and s.angle_increment == pytest.approx(math.radians(0.5))
     assert s.scan_time == pytest.approx(2 / 75)
@@ -105,11 +131,9 @@ def test_first_ray_stamp(scanner, baud, cdeg):
     got = scans(session, 6, timeout=20)
     # the twin's mirror schedule says when each scan's first ray was measured; the driver
     # only knows when the last byte arrived and the wire time at the current baud
-    errors = []
-    for s in got[1:]:
-        truth = min(twin.first_rays, key=lambda t: abs(t - s.stamp_mono_ns))
-        errors.append(abs(s.stamp_mono_ns - truth))
-    assert sorted(errors)[len(errors) // 2] < 2e6
+    sent, index = sent_indices(twin, got[1:])
+    for reading, i in zip(got[1:], index, strict=True):
+        assert_stamped_as_sent(twin, session, reading, sent[i])
 
 
 # --- each value at its own instant of the sweep ------------------------------------------
@@ -194,18 +218,14 @@ def test_driver_stamps_deskew_a_swept_scan(scanner, variant, yaw_rate, min_shift
                             world=world, mount=MOUNT, clock=clock)
     session.open()
     got = scans(session, 6)[1:]
-    period_ns = p.scan_period_s(cdeg) * 1e9
-    stamp_errors = []
-    for s in got:
-        # the scan the twin sent: nearest the stamp, or (a host stall made the stamp late
-        # by half a period or more) the neighbour whose swept world it shows
-        sent = sorted((f for f in twin.first_rays if abs(f - s.stamp_mono_ns) < period_ns),
-                      key=lambda f: abs(f - s.stamp_mono_ns))
-        ranges = s.ranges.astype(np.float64)
-        found = [(f, r) for f in sent[:2]
-                 for r in [swept(world, ranges, clock.world_time(f), angle, cdeg)] if r[0] == 0]
-        assert found, "the scan is the world at no sent scan's instants"
-        first_ns, (_, shifted, single) = found[0]
+    sent, index = sent_indices(twin, got)
+    for s, i in zip(got, index, strict=True):
+        first_ns = sent[i].first_ray_ns
+        assert_stamped_as_sent(twin, session, s, sent[i])
+        # the scan is the world swept from its first ray on
+        outside, shifted, single = swept(world, s.ranges.astype(np.float64),
+                                         clock.world_time(first_ns), angle, cdeg)
+        assert outside == 0
         assert shifted >= min_shifted and single >= min_shifted, (shifted, single)
         truth = ray_instants(clock.world_time(first_ns), angle, cdeg)
         k = np.arange(len(s.ranges))
@@ -214,12 +234,8 @@ def test_driver_stamps_deskew_a_swept_scan(scanner, variant, yaw_rate, min_shift
             + (k % revolutions) / 75
         error = deskewed - truth
         assert np.ptp(error) < 1e-6          # exact but for the stamp's constant error
-        stamp_errors.append(abs(error[0]))
         if revolutions > 1:                  # time_increment alone misses the revolutions
             assert np.max(np.abs(error - (k % revolutions) / 75 - error[0])) > 0.013
-    # the stamp's own error (test_first_ray_stamp: 2 ms; the posts make a scan cost ~1 ms
-    # to cast, which a loaded host may not hide) is far below a revolution's 13.3 ms
-    assert sorted(stamp_errors)[len(stamp_errors) // 2] < 3e-3
 
 
 @pytest.mark.parametrize(("angle", "cdeg", "n"), [(100, 25, 401), (100, 100, 101), (180, 100, 181)])
@@ -320,12 +336,11 @@ def test_streaming_faults_cost_one_scan_each(scanner, fault):
         assert 1 <= bad <= 3
     assert session.counters.naks == 0             # no fake NAKs out of the dead frames
     assert all(len(s.ranges) == 361 for s in got)
-    # lost scans show as gaps in the 26.7 ms cadence: exactly the damaged ones
-    stamps = [last.stamp_mono_ns] + [s.stamp_mono_ns for s in got]
-    periods = np.diff(stamps) / 1e9 / (2 / 75)
-    lost = round(periods.sum()) - len(got)
-    # exactly the damaged ones, plus at most one a host stall made the twin skip
-    assert lost - (0 if fault == "garbage" else 3) in (0, 1)
+    # of the scans the twin sent from the last good one on, exactly the damaged ones are lost
+    _, index = sent_indices(twin, [last, *got])
+    assert index == sorted(index)
+    lost = index[-1] - index[0] + 1 - len(index)
+    assert lost == (0 if fault == "garbage" else 3)
 
 
 def reopen_until_streaming(session, timeout=15.0):
