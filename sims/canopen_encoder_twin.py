@@ -55,6 +55,7 @@ object dictionary's store and the node's state.
 
 from __future__ import annotations
 
+import collections
 import math
 import random
 import struct
@@ -124,6 +125,10 @@ class CanopenEncoderTwin:
         self.serial_number = random.Random(seed).getrandbits(31)
         self._drop_rate = 0.0
         self.tpdos_sent = 0
+        # (mono ns, position 6004) of the latest TPDOs sent: for tests, which then know when
+        # a reading was measured however late its PDO was received
+        self.sent_positions: collections.deque[tuple[int, int]] = collections.deque(
+            maxlen=4096)
         self.tpdos_dropped = 0
         self.bootups = 0
         self._lock = threading.RLock()
@@ -372,6 +377,14 @@ class CanopenEncoderTwin:
                         self._sync_count[n] = 0
                         self._transmit_tpdo(n)
 
+    def measured_at(self, position: int) -> int | None:
+        """When the latest TPDO carrying ``position`` (6004) was measured [mono ns]; None if
+        none of the latest did."""
+        for mono_ns, sent in reversed(self.sent_positions.copy()):   # copy: threads append
+            if sent == position:
+                return mono_ns
+        return None
+
     def _transmit_tpdo(self, n: int) -> None:
         cob_id = self._u(0x17FF + n, 1)
         if cob_id & 0x80000000:
@@ -379,11 +392,13 @@ class CanopenEncoderTwin:
         now = time.monotonic_ns()
         mapping = 0x19FF + n
         payload = bytearray()
+        position = None
         for sub in range(1, self._u(mapping, 0) + 1):
             entry = self._u(mapping, sub)
             index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
             if index == 0x6004:
-                raw = struct.pack("<I", self._position(now))
+                position = self._position(now)
+                raw = struct.pack("<I", position)
             elif (index, subindex) == (0x6030, 1):
                 raw = struct.pack("<h", self._speed(now))
             else:
@@ -392,6 +407,8 @@ class CanopenEncoderTwin:
         if self.rng.random() < self._drop_rate:
             self.tpdos_dropped += 1
             return
+        if position is not None:
+            self.sent_positions.append((now, position))   # before: a reader may have it at once
         self.network.send_message(cob_id & 0x7FF, bytes(payload), mono_ns=now)
         self.tpdos_sent += 1
 

@@ -20,6 +20,7 @@ Faults, the chapter's random and systematic errors and the bus's:
 
 from __future__ import annotations
 
+import collections
 import random
 import threading
 import time
@@ -54,6 +55,9 @@ class RawEncoderTwin(threading.Thread):
         self.stop_event = threading.Event()
         self.frames_sent = 0
         self.dropped = 0
+        # (mono ns the disc was read, the field sent) of the latest frames: for tests, which
+        # then know when a reading was measured however late it was received
+        self.sent: collections.deque[tuple[int, int]] = collections.deque(maxlen=4096)
         self._silent_until = 0
 
     def skip(self, counts: int = 1) -> None:
@@ -63,6 +67,14 @@ class RawEncoderTwin(threading.Thread):
 
     def silence(self, seconds: float) -> None:
         self._silent_until = time.monotonic_ns() + int(seconds * 1e9)
+
+    def measured_at(self, field: int, decode: Callable[[int], int] | None = None) -> int | None:
+        """When the latest frame carrying ``field`` (or whose field ``decode`` turns into
+        it) was measured [mono ns]; None if none of the latest frames did."""
+        for mono_ns, sent in reversed(self.sent.copy()):    # copy: the thread appends
+            if (sent if decode is None else decode(sent)) == field:
+                return mono_ns
+        return None
 
     def code(self, mono_ns: int) -> int:
         """The field the node sends at ``mono_ns``."""
@@ -89,11 +101,12 @@ class RawEncoderTwin(threading.Thread):
             if self.drop_rate and self.rng.random() < self.drop_rate:
                 self.dropped += 1
                 continue
-            data = self.layout.insert(self.code(now))
+            field = self.code(now)
             message = can.Message(arbitration_id=self.layout.can_id,
-                                  is_extended_id=self.layout.extended, data=data,
-                                  timestamp=bus_timestamp(now))
+                                  is_extended_id=self.layout.extended,
+                                  data=self.layout.insert(field), timestamp=bus_timestamp(now))
             try:
+                self.sent.append((now, field))      # before: a reader may have it at once
                 self.bus.send(message)
                 self.frames_sent += 1
             except can.CanError:

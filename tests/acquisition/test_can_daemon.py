@@ -28,10 +28,19 @@ def config(tmp_path, *devices):
     return parse(data, str(tmp_path / "inline.toml"))
 
 
-def truth(daemon, device, stamp_wall_ns):
+def measured(daemon, device, reading):
+    """The wheel's angle [rad] when its node read the frame ``reading`` came from (the node
+    twin lists what it sent: over a virtual channel a stamp is the receive time, late by
+    however busy the machine was), and that instant [mono ns]."""
+    from acquisition.registry import get_kind
+
     twin = daemon.twins.by_device[device].twin
-    mono = stamp_wall_ns - daemon.clock.offset_ns
-    return twin.wheels.revolutions(daemon.config.device(device).params["wheel"], mono) * math.tau
+    codec = get_kind("can_encoder").codec(daemon.config.device(device))
+    at = twin.nodes[device].measured_at(reading.raw, codec.decode)
+    assert at is not None, "a reading of no frame sent"
+    assert reading.receive_mono_ns >= at
+    wheel = daemon.config.device(device).params["wheel"]
+    return twin.wheels.revolutions(wheel, at) * math.tau, at
 
 
 def test_wheel_encoders_agree_with_the_world(tmp_path, daemon_and_client):
@@ -45,12 +54,12 @@ def test_wheel_encoders_agree_with_the_world(tmp_path, daemon_and_client):
     for name, collector in joints.items():
         message = collector.snapshot()[-1]
         assert list(message.name) == [f"{name}_wheel"]
-        per_count = math.tau / (4096 if name == "left" else 8192)
-        # within 3 counts and 2 ms of the stamp (the receive path's jitter)
-        slack = 3 * per_count + abs(message.velocity[0]) * 0.002
-        assert message.position[0] == pytest.approx(
-            truth(daemon, name, messages.stamp_ns(message.header)), abs=slack)
         assert message.velocity[0] > 0          # the robot drives forward
+        # the wheel's angle when its node read the frame, to 3 counts
+        per_count = math.tau / (4096 if name == "left" else 8192)
+        value = daemon.devices[name].last_value
+        angle, _ = measured(daemon, name, value)
+        assert value.position_rad == pytest.approx(angle, abs=3 * per_count)
     last = status.snapshot()[-1]
     assert last.counts_per_rev == 4096 and last.status == 0 and last.raw == last.counts % 65536
 
@@ -204,10 +213,9 @@ def test_a_skipped_count_stays_and_lost_frames_do_not_move_the_wheel(tmp_path, d
     published = device.published
     wait_for(lambda: device.published >= published + 20, 10, "readings after the skip")
     value = device.last_value
-    expected = truth(daemon, "left", daemon.clock.to_wall_ns(value.stamp_mono_ns))
+    angle, _ = measured(daemon, "left", value)
     per_count = math.tau / 4096
-    slack = 3 * per_count + abs(value.velocity_rad_s) * 0.002
-    assert value.position_rad == pytest.approx(expected - 5 * per_count, abs=slack)
+    assert value.position_rad == pytest.approx(angle - 5 * per_count, abs=3 * per_count)
     assert device.snapshot()["missed"] > 0        # the lost frames are counted as gaps
 
 
@@ -281,10 +289,12 @@ def test_encoders_over_an_slcan_adapter_survive_bus_off_and_unplug(tmp_path, dae
     left = daemon.devices["left"]
     wait_for(lambda: len(joints.snapshot()) >= 50 and left.published >= 100, 15,
              "both encoders through the adapter")
-    message = joints.snapshot()[-1]
-    slack = 3 * math.tau / 8192 + abs(message.velocity[0]) * 0.003
-    assert message.position[0] == pytest.approx(
-        truth(daemon, "right", messages.stamp_ns(message.header)), abs=slack)
+    value = daemon.devices["right"].last_value
+    angle, at = measured(daemon, "right", value)
+    assert value.position_rad == pytest.approx(angle, abs=3 * math.tau / 8192)
+    # stamped from the adapter's reception: when the node sent it, to the adapter's tick and
+    # the estimate of its clock (tests/drivers/test_can_adapter_stamps.py)
+    assert abs(value.stamp_mono_ns - at) < 4e6
     twin = daemon.twins.by_device["left"].twin
     twin.fault("bus_off", {"seconds": 1.0})
     wait_for(lambda: left.state == "STALE" or left.state == "BACKOFF", 5, "silence noticed")

@@ -52,12 +52,15 @@ def test_start_up_and_positions_that_agree_with_the_wheel(tmp_path, running, tra
     wait_for(lambda: left.published >= 100 and daemon.devices["right"].published >= 100, 15,
              "PDOs from both nodes")
     value = left.last_value
-    slack = 3 * math.tau / 8192 + abs(value.velocity_rad_s) * 0.003
-    assert value.position_rad == pytest.approx(wheel_rad(daemon, "left", value.stamp_mono_ns),
-                                               abs=slack)
-    assert value.velocity_rad_s > 0
-    assert 80 < left.snapshot()["rate_hz"] < 120
     node = daemon.twins.by_device["left"].twin.nodes["left"]
+    # the wheel's angle when the node read it, to 3 counts (the node lists what it sent: a
+    # stamp also carries the host's lateness in answering a SYNC, or in the estimate)
+    at = node.measured_at(value.raw)
+    assert at is not None and value.receive_mono_ns >= at
+    assert value.position_rad == pytest.approx(wheel_rad(daemon, "left", at),
+                                               abs=3 * math.tau / 8192)
+    assert value.velocity_rad_s > 0
+    assert left.snapshot()["expected_rate_hz"] == pytest.approx(100)
     assert node.state == "OPERATIONAL" and node.bootups >= 2   # power-on, then our reset
     if transmission == "sync":
         # stamped with the SYNC each PDO answers: less than a period before it arrived
