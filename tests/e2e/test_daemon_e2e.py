@@ -237,9 +237,13 @@ def test_silence_marks_stale_then_recovers(robot):
     session, prefix, sim = robot["session"], robot["prefix"], robot["sim"]
     subscriber, samples = subscribe(session, f"{prefix}/maxbotix/front/range")
     samples.get(timeout=20)
-    sim.send({"name": "front", "fault": "silence", "seconds": 1.5})
+    # silent until the test says: a silence of a fixed 1.5 s left a window a `percept
+    # status` (a process start, a Zenoh session) could miss on a busy machine
+    sim.send({"name": "front", "fault": "silence", "seconds": 600})
     sim.json_line()
-    wait_for(lambda: status(robot)["front"]["state"] != "STREAMING", 10, "front to go stale")
+    wait_for(lambda: status(robot)["front"]["state"] != "STREAMING", 20, "front to go stale")
+    sim.send({"name": "front", "fault": "silence", "seconds": 0})     # it talks again
+    sim.json_line()
     drain(samples, 0.0)
     samples.get(timeout=10)   # publishing resumes by itself
     wait_for(lambda: status(robot)["front"]["state"] == "STREAMING", 10, "front to stream")
