@@ -61,6 +61,7 @@ CAMERA_MIN_HZ = 23.0
 MIN_RATIO = 0.95
 MAX_DROPS_PCT = 1.0
 DAEMON_MAX_SHARE = 0.40           # of one core, split configuration
+OTHERS_SHOWN, OTHERS_MIN = 4, 0.05   # the busiest other processes shown, from 5 % of a core
 
 IIO_ROOT = "/sys/bus/iio/devices"
 # the common [[device]] keys besides name, kind and twin, copied as load_default() resolved them
@@ -75,13 +76,16 @@ def log(text: str) -> None:
 
 # --- processes -------------------------------------------------------------------------------
 class ProcInfo:
-    """One process from /proc: parent, process group, start time [ticks], CPU [s], argv."""
+    """One process from /proc: parent, process group, start time [ticks], CPU [s], argv, and
+    its name (``comm``: what a kernel thread or a zombie, which have no argv, shows)."""
 
-    __slots__ = ("pid", "ppid", "pgrp", "start", "cpu_s", "argv")
+    __slots__ = ("pid", "ppid", "pgrp", "start", "cpu_s", "argv", "comm")
 
     def __init__(self, pid: int) -> None:
         with open(f"/proc/{pid}/stat") as handle:
-            fields = handle.read().rsplit(")", 1)[1].split()
+            head, tail = handle.read().rsplit(")", 1)
+        fields = tail.split()
+        self.comm = head.split("(", 1)[1]
         with open(f"/proc/{pid}/cmdline", "rb") as handle:
             self.argv = [a.decode(errors="replace") for a in handle.read().split(b"\0") if a]
         self.pid = pid
@@ -424,6 +428,9 @@ def measure_window(client: StatusClient, daemon: int, sim: int | None, window_s:
                   "processes": len(pids)}
            for role, pids in by_role.items()}
     everything = [pid for pids in by_role.values() for pid in pids]
+    mine = {os.getpid(), *everything}
+    others = sorted(((cpu_used([pid], procs0, procs1) / cpu_elapsed, pid) for pid in procs1
+                     if pid not in mine), reverse=True)
     cores = os.cpu_count() or 1
     return {
         "window_s": elapsed, "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
@@ -431,6 +438,9 @@ def measure_window(client: StatusClient, daemon: int, sim: int | None, window_s:
         "workers_share": sum(v["share"] for k, v in cpu.items() if k.startswith("worker ")),
         "total_share": cpu_used(everything, procs0, procs1) / cpu_elapsed,
         "machine_busy_share": (busy1 - busy0) / (total1 - total0) * cores,
+        "other_processes": [{"pid": pid, "share": share,
+                             "command": " ".join(procs1[pid].argv)[:70] or f"[{procs1[pid].comm}]"}
+                            for share, pid in others[:OTHERS_SHOWN] if share >= OTHERS_MIN],
     }
 
 
@@ -550,6 +560,9 @@ def print_report(result: dict[str, Any], split: bool) -> None:
           f"(the machine was {100 * result['machine_busy_share'] / cores:.1f} % busy: "
           f"{100 * (result['machine_busy_share'] - result['total_share']):.1f} % of one core "
           "not percept)")
+    for other in result["other_processes"]:
+        print(f"  not percept: {100 * other['share']:5.1f} %  pid {other['pid']}: "
+              f"{other['command']}")
     for text, passed in checks(result, split):
         print(f"  [{'pass' if passed else 'FAIL'}] {text}")
     if result["killed"]:
