@@ -18,6 +18,11 @@ assert exact behaviour.
   tests/sims/test_sick_twin.py asserts the stamp model to the nanosecond (the final byte's
   arrival less mirror and wire time) and that no stamp precedes its scan. Target: p50
   < 2 ms (was asserted in the test).
+* MaxBotix LV stamps: an LV twin on a pty read by ``MaxbotixSession``: how far each
+  reading's stamp is after the twin's burst, alone and beside a busy thread (the driver
+  stamps the final byte's arrival less the frame's known 49.5 ms). tests/sims/
+  test_sonar_twins.py asserts one reading per burst and that no stamp is a receive time.
+  Target: p50 < 3 ms (was asserted in the test).
 
 Run: ``python -m bench.timing_figures`` (figures vary with what else the machine runs).
 """
@@ -47,6 +52,7 @@ from sims.world import Pose2D, World  # noqa: E402
 
 CYCLES = 250
 SICK_SCANS = 150
+SONAR_READINGS = 60
 GEOMETRY = Triangulation(baseline_m=0.08, focal_length_m=0.025, psd_offset_m=0.0033)
 TRIGGER = "percept-1khz"
 
@@ -165,6 +171,52 @@ def sick_stamp_errors_ms(tmp: str, busy: bool, n: int = SICK_SCANS) -> list[floa
     return errors
 
 
+def sonar_stamp_errors_ms(tmp: str, busy: bool, n: int = SONAR_READINGS) -> list[float]:
+    """Stamp minus the twin's burst [ms] of ``n`` MaxBotix LV readings."""
+    from drivers.sonar.maxbotix import MODELS
+    from drivers.sonar.maxbotix_session import SETTINGS, MaxbotixSession
+    from drivers.transport.serial import SerialPort
+    from sims.faults import FaultPlan
+    from sims.maxbotix_twin import MaxbotixTwin
+    from sims.pty_line import PtyLine
+    from sims.sonar_physics import Beam
+
+    line = PtyLine(f"{tmp}/sonar")
+    twin = MaxbotixTwin("sonar", line, MODELS["LV"], World([[2.0, -5.0, 2.0, 5.0]]),
+                        Beam(Pose2D(), math.radians(10.0), 6.0),
+                        faults=FaultPlan(garbage_on_plug=False))
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            sum(range(1000))
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    twin.start()
+    session = MaxbotixSession(SerialPort(line.link_path, SETTINGS), MODELS["LV"], "sonar",
+                              lambda: 20.0)
+    errors: list[float] = []
+    try:
+        session.open()
+        if busy:
+            spinner.start()
+        readings = []
+        while len(readings) < n:
+            readings += [m.value for m in session.poll()]
+        bursts = [b for b, _ in twin.bursts]
+        for reading in readings[2:]:
+            earlier = [b for b in bursts if b <= reading.stamp_mono_ns + 1_000_000]
+            if earlier:
+                errors.append((reading.stamp_mono_ns - max(earlier)) / 1e6)
+    finally:
+        stop.set()
+        if busy:
+            spinner.join()
+        session.close()
+        twin.close()
+    return errors
+
+
 def main() -> None:
     print(f"PSD session, two pulsed heads at 50 Hz, {CYCLES} cycles in one process "
           "(wake-up lateness at the slot boundaries)")
@@ -191,6 +243,14 @@ def main() -> None:
         print(f"  {label:<44} {percentile(errors, 50):>6.2f}  {percentile(errors, 99):>6.2f}  "
               f"{max(errors):>6.2f}")
     print("  target: p50 < 2 ms")
+    print(f"\nMaxBotix LV twin over a pty, {SONAR_READINGS} readings: stamp after the burst [ms]")
+    print(f"  {'':<44} {'p50':>7} {'p99':>7} {'max':>7}")
+    for label, busy in (("alone", False), ("busy thread beside", True)):
+        with tempfile.TemporaryDirectory(prefix="percept-timing-") as tmp:
+            errors = sonar_stamp_errors_ms(tmp, busy)
+        print(f"  {label:<44} {percentile(errors, 50):>6.2f}  {percentile(errors, 99):>6.2f}  "
+              f"{max(errors):>6.2f}")
+    print("  target: p50 < 3 ms")
 
 
 if __name__ == "__main__":

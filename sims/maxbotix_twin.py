@@ -78,7 +78,9 @@ class MaxbotixTwin(SerialTwin):
             return
         if not self.line.plugged:
             return
-        burst_ns = time.monotonic_ns()
+        # the burst of the schedule, which the frame's timing below follows, even when the
+        # thread woke late (the world is a function of time: measured as of then)
+        burst_ns = round(burst * 1e9)
         distance = measured_range(self.world, self.beam, self.clock.world_time(burst_ns), self.rng)
         value = reported_value(self.model, distance, self.world.air_temperature_c)
         self.bursts = [*self.bursts[-63:], (burst_ns, value)]

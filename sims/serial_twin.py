@@ -99,10 +99,14 @@ class SerialTwin(threading.Thread):
             return self.stop_event.wait(remaining)
         return self.stop_event.is_set()
 
-    def send(self, data: bytes) -> int | None:
+    def send(self, data: bytes, whole: bool = False) -> int | None:
         """Transmit ``data`` at the line's byte rate; returns the final byte's mono ns.
 
-        Returns None when nothing was sent (silenced, unplugged, or stopping).
+        ``whole``: write it in one piece when its final byte is due (a short reply, bytes
+        back to back on the wire): paced in chunks, a twin's thread preempted between two of
+        them would open a silence inside the frame that no UART makes, and a driver that
+        tells noise from a reply by the silence after it would be fooled by the machine's
+        load. Returns None when nothing was sent (silenced, unplugged, or stopping).
         """
         if not data or self.silenced or not self.line.plugged:
             return None
@@ -112,7 +116,7 @@ class SerialTwin(threading.Thread):
             self.garbled_bytes += len(data)
         start = time.monotonic()
         last_ns = None
-        step = self.chunk_bytes
+        step = len(data) if whole else self.chunk_bytes
         for index in range(0, len(data), step):
             end = min(index + step, len(data))
             # Byte i is complete at start + (i + 1) * byte_time.

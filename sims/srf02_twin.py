@@ -70,7 +70,7 @@ class Srf02Twin(SerialTwin):
         for unit in self.units.values():
             if unit.auto_reply_at is not None and now >= unit.auto_reply_at:
                 unit.auto_reply_at = None
-                self.send(self.faults.apply(srf02.encode_range(unit.result), b""))
+                self.send(self.faults.apply(srf02.encode_range(unit.result), b""), whole=True)
 
     def _handle(self, command: srf02.Command) -> None:
         unit = self.units.get(command.address)
@@ -91,7 +91,7 @@ class Srf02Twin(SerialTwin):
             unit.result = 0
             unit.busy_until = now + self.ranging_time_s
         elif code == srf02.GET_VERSION:
-            self.send(bytes((VERSION,)))
+            self.send(bytes((VERSION,)), whole=True)
         elif code == srf02.GET_RANGE:
-            self.send(self.faults.apply(srf02.encode_range(unit.result), b""))
+            self.send(self.faults.apply(srf02.encode_range(unit.result), b""), whole=True)
         # BURST and unknown commands: no reply
