@@ -217,9 +217,10 @@ def test_read_waits_the_conversion_and_is_within_one_lsb(bus, pins, rate):
     assert sample.volts == pytest.approx(1.2345, abs=125e-6)
     assert not sample.saturated
     assert started < sample.stamp_mono_ns < started + elapsed
-    # the stamp is within 10 % of a period of the moment the chip sampled (+ 0.25 ms for
-    # the host's scheduling between the chip taking the write and the call returning)
-    assert abs(sample.stamp_mono_ns - chip.last_end_ns) <= 0.1e9 / rate + 250_000
+    # the stamp is after the moment the chip sampled (how long after, on the real clock, is
+    # the host's scheduling; test_stamp_estimates_the_end_of_the_conversion pins it to
+    # 10 % of a period on a clock the test moves)
+    assert sample.stamp_mono_ns >= chip.last_end_ns - 0.1e9 / rate
 
 
 def test_stamp_estimates_the_end_of_the_conversion(pins):

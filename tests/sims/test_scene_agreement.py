@@ -21,6 +21,7 @@ import time
 import numpy as np
 import pytest
 
+from drivers.sick import protocol as p
 from drivers.sick.session import SickSession, SickSettings
 from drivers.sonar.maxbotix import MODELS
 from drivers.sonar.maxbotix_session import SETTINGS as MAXBOTIX_SETTINGS
@@ -107,7 +108,7 @@ def robot(tmp_path):
     twins = (lidar_twin, sonar_twin)
     for twin in twins:
         twin.start()
-    yield world, clock, lidar, sonar
+    yield world, clock, lidar, sonar, lidar_twin, sonar_twin
     for session in (lidar, sonar):
         session.close()
     for twin in twins:
@@ -126,8 +127,22 @@ def _read_until(session, clock: SimClock, end_s: float, out: list, failed: list)
         failed.append(exc)
 
 
+def measured_ns(m, lidar_twin, sent, sonar_bursts, index):
+    """When the twin measured what a reading reports [mono ns]: a scan's value ``index``
+    at its instant of the sweep, a sonar reading at its burst (the latest before its stamp,
+    which is later by how late the session's thread read the frame). Not the stamp: a
+    reading read late on a busy machine would be held against the scene of another instant
+    (the person's edge crosses the axis in a few ms)."""
+    if index is None:
+        return max(burst for burst in sonar_bursts if burst <= m.stamp_mono_ns + 1_000_000)
+    i = lidar_twin.sent_index(m.ranges, sent)
+    assert i is not None
+    angle, resolution = lidar_twin.variant
+    return sent[i].first_ray_ns + round(p.ray_times_s(angle, resolution)[index] * 1e9)
+
+
 def test_laser_sonar_and_camera_see_the_person_at_one_range(robot):
-    world, clock, lidar, sonar = robot
+    world, clock, lidar, sonar, lidar_twin, sonar_twin = robot
     lidar.open()
     sonar.open()
     # the scenario's clock: START_S into the scene now that both sensors stream
@@ -143,11 +158,14 @@ def test_laser_sonar_and_camera_see_the_person_at_one_range(robot):
         reader.join(timeout=20.0)
     assert not failed and not any(r.is_alive() for r in readers), failed
     view = CameraView(world)
+    sent, bursts = list(lidar_twin.sent_scans), [b for b, _ in sonar_twin.bursts]
     counts = {"lidar on": 0, "lidar off": 0, "sonar on": 0, "sonar off": 0}
     for kind, measurements, y, index in (("lidar", scans, 1.6, 180), ("sonar", readings, 1.5,
                                                                         None)):
         for m in measurements:
-            t = clock.world_time(m.stamp_mono_ns)
+            if clock.world_time(m.stamp_mono_ns) < START_S - 0.5:
+                continue                        # before the window: maybe no longer listed
+            t = clock.world_time(measured_ns(m, lidar_twin, sent, bursts, index))
             if not START_S <= t <= END_S:
                 continue
             reported = float(m.ranges[index]) if index is not None else m.range_m
