@@ -12,6 +12,7 @@ import canopen
 import pytest
 from canopen.sdo import SdoAbortedError
 
+from sims.can_time import bus_mono_s
 from sims.canopen_encoder_twin import EDS_PATH, CanopenEncoderTwin
 from tests.conftest import wait_for
 
@@ -33,7 +34,9 @@ class Shaft:
 
 
 class Recorder(can.Listener):
-    """Every frame on the channel, with its monotonic arrival time."""
+    """Every frame on the channel, with when it was sent [monotonic s]: the node twin stamps
+    its frames with that (sims.can_time); python-can stamps the test's own when they are
+    sent. Not when the recorder's notifier got round to them, on a busy machine later."""
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
@@ -43,7 +46,7 @@ class Recorder(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         with self.lock:
-            self.log.append((time.monotonic(), msg.arbitration_id, bytes(msg.data)))
+            self.log.append((bus_mono_s(msg.timestamp), msg.arbitration_id, bytes(msg.data)))
 
     def mark(self) -> int:
         with self.lock:

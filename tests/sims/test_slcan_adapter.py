@@ -14,6 +14,7 @@ import can
 import canopen
 import pytest
 
+from sims.can_time import bus_mono_s, bus_timestamp
 from sims.pty_line import PtyLine
 from sims.slcan_adapter import SlcanAdapter, frame_bits
 from tests.conftest import wait_for
@@ -243,24 +244,35 @@ def test_timestamps(raw, node):
     assert raw.replies(1) == [b"t1232AABB\r"]
 
 
-def _stamped(raw: RawPort, node, count: int, data: bytes = b"\x01") -> list[tuple[float, int]]:
-    """Send ``count`` frames one at a time; (monotonic send time, stamp) of each."""
+def _stamped(raw: RawPort, channel: str, count: int,
+             data: bytes = b"\x01") -> list[tuple[float, int]]:
+    """Send ``count`` frames one at a time from a node that stamps each with when it sent
+    it, as the node twins do (sims.can_time: the adapter's stamp then follows from the send,
+    not from when python-can's send got round to reading the clock); (monotonic send time,
+    stamp) of each."""
     out = []
-    for _ in range(count):
-        sent = time.monotonic()
-        node.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=data))
-        (line,) = raw.replies(1)
-        out.append((sent, int(line[-5:-1], 16)))
+    node = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                   preserve_timestamps=True)
+    try:
+        for _ in range(count):
+            sent_ns = time.monotonic_ns()
+            node.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=data,
+                                  timestamp=bus_timestamp(sent_ns)))
+            (line,) = raw.replies(1)
+            # the send instant as the adapter reads it back, to the last bit of the float
+            out.append((bus_mono_s(bus_timestamp(sent_ns)), int(line[-5:-1], 16)))
+    finally:
+        node.shutdown()
     return out
 
 
-def test_timestamps_are_the_adapters_ms_at_the_frames_last_bit(make_adapter, link, node):
+def test_timestamps_are_the_adapters_ms_at_the_frames_last_bit(make_adapter, link, channel):
     adapter = make_adapter(clock_start_ms=1234.0)
     raw = RawPort(link)
     try:
         assert raw.ask(b"Z1\r") == b"\r"
         opened(raw)
-        for sent, stamp in _stamped(raw, node, 20, b"\x55" * 8):
+        for sent, stamp in _stamped(raw, channel, 20, b"\x55" * 8):
             # stamped after the frame's wire time (0.24 ms at 500 kbit/s), before it is read
             done = sent + frame_bits(8, False, False) / 500_000
             assert adapter.adapter_ms(done) <= stamp <= adapter.adapter_ms(time.monotonic())
@@ -268,16 +280,17 @@ def test_timestamps_are_the_adapters_ms_at_the_frames_last_bit(make_adapter, lin
         raw.close()
 
 
-def test_the_adapters_crystal_drifts_and_its_counter_wraps_at_60000(make_adapter, link, node):
+def test_the_adapters_crystal_drifts_and_its_counter_wraps_at_60000(make_adapter, link,
+                                                                     channel):
     # 2 % fast (exaggerated, to show in a second) and starting 0.5 s before the wrap
     adapter = make_adapter(clock_drift_ppm=20_000.0, clock_start_ms=59_500.0)
     raw = RawPort(link)
     try:
         assert raw.ask(b"Z1\r") == b"\r"
         opened(raw)
-        first = _stamped(raw, node, 1)[0]
+        first = _stamped(raw, channel, 1)[0]
         wait_for(lambda: adapter.adapter_ms(time.monotonic()) > 60_200, 3.0, "the wrap")
-        last = _stamped(raw, node, 1)[0]
+        last = _stamped(raw, channel, 1)[0]
         assert first[1] >= 59_500 and last[1] < first[1]          # wrapped
         ticks = last[1] + 60_000 - first[1]
         host_ms = (last[0] - first[0]) * 1000
