@@ -94,8 +94,12 @@ def test_fields_at_50_hz_and_yuv422_untouched(tmp_path, daemon_and_client):
     # untouched YUYV: ROS calls it yuv422_yuy2 (its yuv422 is UYVY)
     assert {(m.width, m.height, m.encoding, m.step) for m in got} == {
         (720, 288, "yuv422_yuy2", 1440)}
+    # stamped on the twin's field clock: 20 ms apart, or a whole number of fields where the
+    # consumer missed some (a busy machine: which ones is not this test's business)
     stamps = sorted(messages.stamp_ns(m.header) for m in got)
-    assert np.median(np.diff(stamps)) == pytest.approx(20e6, abs=2e6)
+    fields_apart = [d / 20e6 for d in np.diff(stamps)]
+    assert all(abs(f - round(f)) < 1e-6 and round(f) >= 1 for f in fields_apart)
+    assert any(round(f) % 2 for f in fields_apart)      # fields, not frames
     chroma = np.asarray(got[-1].data).reshape(288, 1440)[:, 1::2]
     assert chroma.std() > 2                       # a colour camera: the chroma varies
 
