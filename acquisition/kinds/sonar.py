@@ -184,13 +184,16 @@ class Srf02Kind(_SerialRanger):
 
     def period_s(self, device: DeviceConfig, link_size: int) -> float:
         # Sensors on a line fire in turn: ranging time, plus 2 commands and a 2-byte reply
-        # at 8N2 (4 x 2.3 ms), for every sensor on the line.
-        return (device.params["ranging_time_s"] + 4 * 2 * 11 / 9600) * link_size
+        # at 8N2 (4 x 2.3 ms) and the silence the session waits for after the reply (the line
+        # has no framing: 2.5 byte times, 2.9 ms), for every sensor on the line.
+        byte_s = 11 / 9600
+        guard_s = srf02_session.Srf02LineSession.guard_bytes * byte_s
+        return (device.params["ranging_time_s"] + 4 * 2 * byte_s + guard_s) * link_size
 
     def nominal_hz(self, device: DeviceConfig, link_size: int) -> float | None:
         """The host fires the sensors of a line in turn: one reading per round of
-        ``ranging_time_s`` plus the commands' wire time, for each of the ``link_size``
-        sensors (70 ms alone: 12.6 Hz; two on a line: 6.3 Hz each)."""
+        ``ranging_time_s`` plus the commands' wire time and the silence after a reply, for each
+        of the ``link_size`` sensors (70 ms alone: 12.2 Hz; two on a line: 6.1 Hz each)."""
         return 1.0 / self.period_s(device, link_size)
 
     def build_session(self, devices: Sequence[DeviceConfig], port: str,
