@@ -82,6 +82,11 @@ PLS101 = SickModel("PLS101", "PLS101-312;V03.01", p.PASSWORD_PLS, 0.01, ((180, 5
                    0.0167, 11, (9600, 19200, 38400), True, False)
 
 
+# How late the twin's thread may be for a scan and still keep the scanner's schedule [s]: a
+# late wake-up of the twin (the host's scheduling) loses no scan; a longer stall does
+CATCH_UP_S = 0.1
+
+
 @dataclass
 class SentScan:
     """A streamed scan as the twin sent it: for tests that find which one a reading is."""
@@ -309,9 +314,15 @@ class SickTwin(SerialTwin):
         own schedule, so the next complete scan after the line is free is sent next and
         those in between are lost (below 500 kBd, most of them). The scan is cast up to
         ``scan_lead_s`` before it completes (the world is a function of time) and sent when
-        it does: the twin's own CPU time does not make it late."""
+        it does: the twin's own CPU time does not make it late.
+
+        What is lost is decided on the scanner's timeline: the line is busy for the
+        telegram's wire time from the moment the scan was due, however late the twin's thread
+        got to send it (the host's scheduling is not the scanner's); only a twin behind by more
+        than :data:`CATCH_UP_S` (a stalled host) skips to the present."""
         period = p.scan_period_s(self.variant[1])
         due = self._next_scan
+        busy_s = 0.0
         if not self.silenced:
             first_ray_ns = int(self.first_ray_s(due) * 1e9)
             values = self.scan_values(first_ray_ns)
@@ -324,7 +335,10 @@ class SickTwin(SerialTwin):
                             p.telegram_bytes(len(values), len(data) - 2 - 2 * len(values)))
             self.sent_scans = [*self.sent_scans[-255:], sent]
             sent.final_ns = self._send_scan(data)
+            busy_s = sent.telegram_bytes * self.byte_time_s
         behind = time.monotonic() - due
+        if behind <= busy_s + CATCH_UP_S:
+            behind = busy_s
         skipped = max(0, math.floor(behind / period))
         self.scans_skipped += skipped
         self._next_scan = due + (skipped + 1) * period
