@@ -51,6 +51,11 @@ def _serve(name: str, path: str, spec: CameraSpec, world: World, start_mono_ns: 
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
+    import cv2
+
+    # one camera, one core's work: OpenCV's worker threads only add hand-offs when the
+    # machine's cores are shared by three cameras and the daemon
+    cv2.setNumThreads(1)
     parent = os.getppid()
     try:
         twin = GrabberTwin(name, path, spec, world, SimClock(start_mono_ns), seed=seed)
