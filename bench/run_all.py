@@ -10,6 +10,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bench import (  # noqa: E402
     adc,
     camera_movers,
+    camera_render,
     can,
     cpu,
     decoder,
@@ -19,6 +20,7 @@ from bench import (  # noqa: E402
     robot,
     sick,
     stereo,
+    timing_figures,
     video,
     vision,
 )
@@ -32,6 +34,8 @@ def main() -> None:
                                                       vision),
                          ("stereo", stereo), ("optic flow", flow),
                          ("camera twin painting movers", camera_movers),
+                         ("camera twin rendering", camera_render),
+                         ("timing figures the tests no longer assert", timing_figures),
                          ("the whole robot", robot)):
         print(f"== {name} ==", flush=True)
         module.main()
