@@ -304,6 +304,26 @@ def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generat
     return out
 
 
+def wall_hits(world: World, atlas: TextureAtlas, pose: Pose2D, angles: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The walls the horizontal rays at ``angles`` [rad, from ``pose``'s yaw] meet in the
+    static room: (indices of the rays that hit, the segment each hits, its horizontal range
+    [m], the atlas x of the hit point)."""
+    ranges, seg = world.raycast_hits(pose, angles, math.inf)
+    idx = np.flatnonzero(seg >= 0)
+    k = seg[idx]
+    a = pose.yaw + angles[idx]
+    d = ranges[idx]
+    p = world.segments[k, 0:2]
+    e = world.segments[k, 2:4] - p
+    e_len = np.hypot(e[:, 0], e[:, 1])
+    hx = pose.x + d * np.cos(a) - p[:, 0]
+    hy = pose.y + d * np.sin(a) - p[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_m = np.where(e_len > 0, (hx * e[:, 0] + hy * e[:, 1]) / e_len, 0.0)
+    return idx, k, d, atlas.wall_origin[k, 0] + s_m / atlas.texel_m - 0.5
+
+
 _ATLAS_LOCK = threading.Lock()
 _ATLASES: dict[tuple[object, ...], tuple[World, TextureAtlas]] = {}
 _ATLAS_CACHE_SIZE = 4
@@ -542,21 +562,10 @@ class CameraModel:
         v = np.zeros(n + 1)
         seg = np.full(n + 1, -1)
         if len(world.segments):
-            ranges, seg[:n] = world.raycast_hits(pose, rel, math.inf)
-            hit = seg[:n] >= 0
-            k = seg[:n][hit]
-            a = pose.yaw + rel[hit]
-            d = ranges[hit]
-            p = world.segments[k, 0:2]
-            e = world.segments[k, 2:4] - p
-            e_len = np.hypot(e[:, 0], e[:, 1])
-            hx = pose.x + d * np.cos(a) - p[:, 0]
-            hy = pose.y + d * np.sin(a) - p[:, 1]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                s_m = np.where(e_len > 0, (hx * e[:, 0] + hy * e[:, 1]) / e_len, 0.0)
-            idx = np.flatnonzero(hit)
+            idx, k, d, wall_x = wall_hits(world, atlas, pose, rel)
+            seg[idx] = k
             rng_m[idx] = d
-            u[idx] = atlas.wall_origin[k, 0] + s_m / atlas.texel_m - 0.5
+            u[idx] = wall_x
             v[idx] = plan.wall_v[k]
         # Steps to the neighbouring ray on the same wall (forward, else backward), so a site
         # between two rays interpolates on the wall it hits.

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from sims.video import render_kernels
-from sims.video.camera import ATLAS_ONE, CameraModel
+from sims.video.camera import ATLAS_ONE, CameraModel, wall_hits
 from sims.video.scene import TextureAtlas
 from sims.world import Pose2D, World
 
@@ -176,20 +176,9 @@ class ColumnRenderer:
         u = np.zeros(cols)
         v = np.zeros(cols)
         if len(world.segments):
-            reach, seg = world.raycast_hits(pose, self.phi, math.inf)
-            hit = np.flatnonzero(seg >= 0)
-            k = seg[hit]
-            a = pose.yaw + self.phi[hit]
-            d = reach[hit]
-            p = world.segments[k, 0:2]
-            e = world.segments[k, 2:4] - p
-            e_len = np.hypot(e[:, 0], e[:, 1])
-            hx = pose.x + d * np.cos(a) - p[:, 0]
-            hy = pose.y + d * np.sin(a) - p[:, 1]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                s_m = np.where(e_len > 0, (hx * e[:, 0] + hy * e[:, 1]) / e_len, 0.0)
-            ranges[hit] = d
-            u[hit] = atlas.wall_origin[k, 0] + s_m / atlas.texel_m - 0.5
+            hit, k, reach, wall_x = wall_hits(world, atlas, pose, self.phi)
+            ranges[hit] = reach
+            u[hit] = wall_x
             v[hit] = (atlas.wall_origin[k, 1] + (atlas.wall_height_m - self.camera.height_m)
                       / atlas.texel_m - 0.5)
         return ranges, u, v

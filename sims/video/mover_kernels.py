@@ -19,14 +19,11 @@ parameter of a hit is its depth along the optical axis [m]); colours linear RGB.
 
 from __future__ import annotations
 
-import logging
 import math
-import threading
-from collections.abc import Callable
 
 import numpy as np
 
-log = logging.getLogger("percept.sims.video")
+from sims.video.compiled import lazy_kernel
 
 __all__ = ["kernel"]
 
@@ -145,34 +142,4 @@ def _paint_sites(image, rays, world, rot, centre, r0, r1, c0, c1, faces, normals
 _SIGNATURE = ("int64(float32[:, :, :], float64[:, :, :], boolean, float64[:, :], float64[:], "
               "int64, int64, int64, int64, float64[:, :], float64[:, :], float64, "
               "float64[:, :], float64[:, :], float64, float32[:, :], float64, float64, float64)")
-_LOCK = threading.Lock()
-_COMPILED: list[Callable[..., int] | None] = []
-
-
-def kernel() -> Callable[..., int] | None:
-    """The compiled :func:`_paint_sites` (compiled or loaded from the cache on the first
-    call), or None where numba is missing or cannot compile (the numpy path then)."""
-    if _COMPILED:
-        return _COMPILED[0]
-    with _LOCK:
-        if not _COMPILED:
-            _COMPILED.append(_compile())
-    return _COMPILED[0]
-
-
-def _compile() -> Callable[..., int] | None:
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    try:
-        try:
-            return numba.njit(_SIGNATURE, cache=True, nogil=True, boundscheck=False,
-                              error_model="numpy")(
-                _paint_sites)
-        except RuntimeError:      # no cache location: compile in this process only
-            return numba.njit(_SIGNATURE, nogil=True, boundscheck=False, error_model="numpy")(
-                _paint_sites)
-    except Exception:  # pragma: no cover - a platform numba cannot compile for
-        log.warning("numba could not compile the mover painting; using numpy", exc_info=True)
-        return None
+kernel = lazy_kernel(_paint_sites, _SIGNATURE, "the mover painting")
