@@ -17,12 +17,6 @@ import time
 # of them (and of stamps python-can made with time.time()) agree to the nanosecond
 WALL_MINUS_MONO_NS = time.time_ns() - time.monotonic_ns()
 
-# How late a node twin's thread may be for a frame and still send it, measured at its own
-# instant [ns]: a node keeps its period whatever the host's scheduler does to the twin's thread
-# (a late wake-up of 10-30 ms, beside a busy process, is the host's, not the node's); a twin
-# behind by more than this is a stalled host, and the frames in between are lost
-CATCH_UP_NS = 100_000_000
-
 
 def bus_timestamp(mono_ns: int) -> float:
     """``Message.timestamp`` (epoch s) of a frame sent at CLOCK_MONOTONIC ``mono_ns``."""

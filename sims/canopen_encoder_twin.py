@@ -68,7 +68,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError
 
-from sims.can_time import CATCH_UP_NS, bus_timestamp
+from sims.can_time import bus_timestamp
 
 EDS_PATH = str(Path(__file__).parents[1] / "drivers" / "can" / "cia406.eds")
 
@@ -385,12 +385,11 @@ class CanopenEncoderTwin:
                 return mono_ns
         return None
 
-    def _transmit_tpdo(self, n: int, now: int | None = None) -> None:
-        """Send TPDO ``n`` with what the encoder measured at ``now`` (mono ns; default: now)."""
+    def _transmit_tpdo(self, n: int) -> None:
         cob_id = self._u(0x17FF + n, 1)
         if cob_id & 0x80000000:
             return
-        now = time.monotonic_ns() if now is None else now
+        now = time.monotonic_ns()
         mapping = 0x19FF + n
         payload = bytearray()
         position = None
@@ -443,17 +442,12 @@ class CanopenEncoderTwin:
             self.network.send_message(0x700 + self.node_id, bytes([self._state]))
             self._hb_next = self._advance(self._hb_next, self._u(0x1017) * 1_000_000, now)
         for n in TPDOS:
-            # the encoder's timer keeps its period: each PDO the twin's thread is late for is
-            # measured at its instant and sent now (sims.can_time.CATCH_UP_NS)
             due = self._tpdo_next[n]
-            while due is not None and now >= due:
-                if now - due > CATCH_UP_NS:       # a stalled host: those PDOs are lost
-                    due = now
-                if self._state == OPERATIONAL:
-                    self._transmit_tpdo(n, due)
-                period = self._cyclic_period_ns(n)
-                due = due + period if period else None
-            self._tpdo_next[n] = due
+            if due is None or now < due:
+                continue
+            if self._state == OPERATIONAL:
+                self._transmit_tpdo(n)
+            self._tpdo_next[n] = self._advance(due, self._cyclic_period_ns(n), now)
 
     def _cyclic_period_ns(self, n: int) -> int:
         if self._state != OPERATIONAL or self._u(0x17FF + n, 2) not in (254, 255):

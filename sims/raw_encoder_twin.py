@@ -29,7 +29,7 @@ from collections.abc import Callable
 import can
 
 from drivers.can.raw_frame import RawLayout
-from sims.can_time import CATCH_UP_NS, bus_timestamp
+from sims.can_time import bus_timestamp
 from sims.encoder_disc import AbsoluteDisc, QuadratureDisc
 
 
@@ -93,24 +93,20 @@ class RawEncoderTwin(threading.Thread):
                 if self.stop_event.wait((next_ns - now) / 1e9):
                     break
                 now = time.monotonic_ns()
-            # the node reads its disc on its own clock: a frame the twin's thread is late for
-            # (the host's scheduling, not the node's) is measured at its instant and sent late;
-            # only a stalled host (behind by more than CATCH_UP_NS) loses the frames between
-            due = next_ns
-            if now - due > CATCH_UP_NS:
-                due = now
-            next_ns = due + self.period_ns
-            if due < self._silent_until:
+            next_ns += self.period_ns
+            if next_ns < now:              # fell behind (a stalled host): no burst
+                next_ns = now + self.period_ns
+            if now < self._silent_until:
                 continue
             if self.drop_rate and self.rng.random() < self.drop_rate:
                 self.dropped += 1
                 continue
-            field = self.code(due)
+            field = self.code(now)
             message = can.Message(arbitration_id=self.layout.can_id,
                                   is_extended_id=self.layout.extended,
-                                  data=self.layout.insert(field), timestamp=bus_timestamp(due))
+                                  data=self.layout.insert(field), timestamp=bus_timestamp(now))
             try:
-                self.sent.append((due, field))      # before: a reader may have it at once
+                self.sent.append((now, field))      # before: a reader may have it at once
                 self.bus.send(message)
                 self.frames_sent += 1
             except can.CanError:
