@@ -131,7 +131,7 @@ class ColumnRenderer:
         if self._kernel is not None:
             self._kernel(planar, self.texels_t, ranges, u, v, self.horizontal, y0, dy, h,
                          above, 1.0 / atlas.texel_m)
-        else:  # pragma: no cover - numba is a dependency
+        else:                 # numba missing or unable to compile here
             _wall_columns_numpy(planar, self.texels_t, ranges, u, v, self.horizontal, y0, dy,
                                 h, above, 1.0 / atlas.texel_m)
         return np.multiply(buf, np.float32(lights / ATLAS_ONE), dtype=np.float32)

@@ -19,7 +19,7 @@ import pytest
 from drivers.video.standards import PAL, scheme_for
 from sims.scenario import security_scenario
 from sims.video import camera as camera_mod
-from sims.video import exposure_kernel, fastpath
+from sims.video import exposure_kernel, fastpath, render_kernels
 from sims.video.camera import CameraModel, Lens, SensorTraits, apply_traits, atlas_for
 from sims.video.column_render import ColumnRenderer, applies_to
 from sims.video.grabber_twin import CameraProducer, CameraSpec, luma
@@ -164,3 +164,15 @@ def test_the_twin_renders_by_columns_only_where_they_apply():
     fixed = CameraProducer(CameraSpec(fixed=True), world)
     assert level._renderer() is not None
     assert pitched._renderer() is None and fixed._renderer() is None
+
+
+def test_the_numpy_wall_columns_give_the_compiled_image(monkeypatch):
+    # where numba cannot compile, the renderer loops over the columns in numpy: same image
+    cam = camera(30.0)
+    atlas = atlas_for(WORLD, APPEARANCE)
+    pose = WORLD.sensor_pose(cam.mount, 7.0)
+    compiled = ColumnRenderer(cam, atlas).render(WORLD, pose, 1.0, slice(1, None, 2))
+    monkeypatch.setattr(render_kernels, "kernel", lambda: None)
+    plain = ColumnRenderer(cam, atlas, colour=True)
+    assert plain._kernel is None
+    np.testing.assert_array_equal(plain.render(WORLD, pose, 1.0, slice(1, None, 2)), compiled)
