@@ -57,6 +57,30 @@ GEOMETRY = Triangulation(baseline_m=0.08, focal_length_m=0.025, psd_offset_m=0.0
 TRIGGER = "percept-1khz"
 
 
+
+class BusyThread:
+    """A CPU-bound thread beside the code measured (a frame being converted, a busy twin):
+    :meth:`start` it (or not, for the baseline), :meth:`stop` it."""
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            sum(range(1000))
+
+    def start(self, busy: bool) -> None:
+        if busy:
+            self._thread = threading.Thread(target=self._spin, daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+
 def _gpio(root: str, n: int) -> tuple[str, object]:
     path = f"{root}/gpio{n}/value"
     os.makedirs(os.path.dirname(path), exist_ok=True)
@@ -72,13 +96,9 @@ def _gpio(root: str, n: int) -> tuple[str, object]:
 
 def psd_cycles(tmp: str, busy: bool, switch_s: float) -> dict:
     """One session over ``CYCLES`` cycles: wake-up lateness [ms] and the counters."""
+    spinner = BusyThread()
     previous = sys.getswitchinterval()
     sys.setswitchinterval(switch_s)
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            sum(range(1000))
 
     pins = AnalogInputs(seed=2)
     world = World([[1.5, -5.0, 1.5, 5.0], [-0.8, -5.0, -0.8, 5.0]])
@@ -100,11 +120,9 @@ def psd_cycles(tmp: str, busy: bool, switch_s: float) -> dict:
         time.sleep(seconds)
         late_ms.append((time.monotonic_ns() - until) / 1e6)
 
-    spinner = threading.Thread(target=spin, daemon=True)
     fake.start()
     try:
-        if busy:
-            spinner.start()
+        spinner.start(busy)
         session = PsdStreamSession(adc, sensors, 50.0, 0.0003, 1000.0, sleep=sleep,
                                    stop=threading.Event())
         session.open()
@@ -115,9 +133,7 @@ def psd_cycles(tmp: str, busy: bool, switch_s: float) -> dict:
         finally:
             session.close()
     finally:
-        stop.set()
-        if busy:
-            spinner.join()
+        spinner.stop()
         fake.close()
         sys.setswitchinterval(previous)
     extra = [session.stats(s.name).extra for s in sensors]
@@ -128,6 +144,7 @@ def psd_cycles(tmp: str, busy: bool, switch_s: float) -> dict:
 
 def sick_stamp_errors_ms(tmp: str, busy: bool, n: int = SICK_SCANS) -> list[float]:
     """Stamp minus first ray [ms] of ``n`` streamed scans through the driver."""
+    spinner = BusyThread()
     from drivers.sick.session import SickSession, SickSettings
     from drivers.transport.serial import SerialPort, SerialSettings
     from sims.faults import FaultPlan
@@ -139,21 +156,14 @@ def sick_stamp_errors_ms(tmp: str, busy: bool, n: int = SICK_SCANS) -> list[floa
     twin = SickTwin("lidar", line, LMS200, world, Pose2D(0.0, 0.0, math.pi / 2),
                     faults=FaultPlan(garbage_on_plug=False))
     twin.boot_s = 0.0
-    stop = threading.Event()
 
-    def spin() -> None:
-        while not stop.is_set():
-            sum(range(1000))
-
-    spinner = threading.Thread(target=spin, daemon=True)
     twin.start()
     session = SickSession(SerialPort(line.link_path, SerialSettings(9600, 8, "N", 1)),
                           SickSettings(boot_timeout_s=3.0), "lidar")
     errors: list[float] = []
     try:
         session.open()
-        if busy:
-            spinner.start()
+        spinner.start(busy)
         readings = []
         while len(readings) < n:
             readings += [m.value for m in session.poll()]
@@ -163,9 +173,7 @@ def sick_stamp_errors_ms(tmp: str, busy: bool, n: int = SICK_SCANS) -> list[floa
             if i is not None:
                 errors.append((reading.stamp_mono_ns - sent[i].first_ray_ns) / 1e6)
     finally:
-        stop.set()
-        if busy:
-            spinner.join()
+        spinner.stop()
         session.close()
         twin.close()
     return errors
@@ -173,6 +181,7 @@ def sick_stamp_errors_ms(tmp: str, busy: bool, n: int = SICK_SCANS) -> list[floa
 
 def sonar_stamp_errors_ms(tmp: str, busy: bool, n: int = SONAR_READINGS) -> list[float]:
     """Stamp minus the twin's burst [ms] of ``n`` MaxBotix LV readings."""
+    spinner = BusyThread()
     from drivers.sonar.maxbotix import MODELS
     from drivers.sonar.maxbotix_session import SETTINGS, MaxbotixSession
     from drivers.transport.serial import SerialPort
@@ -185,21 +194,14 @@ def sonar_stamp_errors_ms(tmp: str, busy: bool, n: int = SONAR_READINGS) -> list
     twin = MaxbotixTwin("sonar", line, MODELS["LV"], World([[2.0, -5.0, 2.0, 5.0]]),
                         Beam(Pose2D(), math.radians(10.0), 6.0),
                         faults=FaultPlan(garbage_on_plug=False))
-    stop = threading.Event()
 
-    def spin() -> None:
-        while not stop.is_set():
-            sum(range(1000))
-
-    spinner = threading.Thread(target=spin, daemon=True)
     twin.start()
     session = MaxbotixSession(SerialPort(line.link_path, SETTINGS), MODELS["LV"], "sonar",
                               lambda: 20.0)
     errors: list[float] = []
     try:
         session.open()
-        if busy:
-            spinner.start()
+        spinner.start(busy)
         readings = []
         while len(readings) < n:
             readings += [m.value for m in session.poll()]
@@ -209,9 +211,7 @@ def sonar_stamp_errors_ms(tmp: str, busy: bool, n: int = SONAR_READINGS) -> list
             if earlier:
                 errors.append((reading.stamp_mono_ns - max(earlier)) / 1e6)
     finally:
-        stop.set()
-        if busy:
-            spinner.join()
+        spinner.stop()
         session.close()
         twin.close()
     return errors

@@ -526,6 +526,18 @@ def test_constructor_checks():
         FakeIioDevice("r", "d", pins, sampling_frequency=100)
 
 
+def _arm_capture(fake, channels):
+    """A triggered capture of ``channels`` and the timestamp at 500 scans/s from trigger t0,
+    stamped on CLOCK_MONOTONIC, into a 64-scan buffer (not yet enabled)."""
+    with open(os.path.join(fake.root, "trigger0", "sampling_frequency"), "w") as f:
+        f.write("500\n")
+    for name in (*channels, "timestamp"):
+        _write(fake, f"buffer0/in_{name}_en", "1\n")
+    _write(fake, "trigger/current_trigger", "t0\n")
+    _write(fake, "current_timestamp_clock", "monotonic\n")
+    _write(fake, "buffer0/length", "64\n")
+
+
 @pytest.mark.parametrize(("template", "bits"), [("ads7950", 12), ("ads7954", 10),
                                                 ("ads7958", 8)])
 def test_ads7950_family_tree_scans_and_trigger(make, template, bits):
@@ -543,13 +555,7 @@ def test_ads7950_family_tree_scans_and_trigger(make, template, bits):
     trigger = os.path.join(fake.root, "trigger0")
     with open(os.path.join(trigger, "name")) as f:
         assert f.read() == "t0\n"
-    with open(os.path.join(trigger, "sampling_frequency"), "w") as f:
-        f.write("500\n")
-    for name in ("voltage0", "voltage1", "timestamp"):
-        _write(fake, f"buffer0/in_{name}_en", "1\n")
-    _write(fake, "trigger/current_trigger", "t0\n")
-    _write(fake, "current_timestamp_clock", "monotonic\n")
-    _write(fake, "buffer0/length", "64\n")
+    _arm_capture(fake, ("voltage0", "voltage1"))
     fd = os.open(fake.char_device, os.O_RDONLY | os.O_NONBLOCK)
     try:
         _write(fake, "buffer0/enable", "1\n")
@@ -585,13 +591,7 @@ def test_ads7950_stamps_a_scan_after_the_inputs_it_converted(make, pins):
 
     pins.connect(0, held_once)
     fake = make(template="ads7950", trigger="t0")
-    with open(os.path.join(fake.root, "trigger0", "sampling_frequency"), "w") as f:
-        f.write("500\n")
-    for name in ("voltage0", "timestamp"):
-        _write(fake, f"buffer0/in_{name}_en", "1\n")
-    _write(fake, "trigger/current_trigger", "t0\n")
-    _write(fake, "current_timestamp_clock", "monotonic\n")
-    _write(fake, "buffer0/length", "64\n")
+    _arm_capture(fake, ("voltage0",))
     fd = os.open(fake.char_device, os.O_RDONLY | os.O_NONBLOCK)
     try:
         _write(fake, "buffer0/enable", "1\n")
