@@ -185,3 +185,136 @@ def test_second_client_may_open_but_not_take_the_queue_and_unplug_is_enodev(twin
     wait_for(lambda: server._listener is not None, 2.0, "the node to return")
     again = open_source(server)
     again.close()
+
+
+class _FakeClock:
+    """CLOCK_MONOTONIC for the device, moved only by the test's fakes below."""
+
+    def __init__(self) -> None:
+        self.now = 1_000_000_000
+
+    def monotonic_ns(self) -> int:
+        return self.now
+
+
+class _Done:
+    """A render started at ``started`` that finishes ``took_ns`` later (its result known)."""
+
+    def __init__(self, clock: _FakeClock, result: object, took_ns: int) -> None:
+        self.clock, self.value, self.done_at = clock, result, clock.now + took_ns
+
+    def result(self) -> object:
+        self.clock.now = max(self.clock.now, self.done_at)
+        return self.value
+
+
+def _stream(monkeypatch, render_ms: dict[int, float], ahead: bool, frames: int = 8):
+    """Run the device's frame clock by hand on a fake clock: each render of frame n takes
+    ``render_ms.get(n, 10)`` ms of the render thread; the request loop waits for what it
+    must. Returns (delivered sequences, counters, the frames each render was asked for, in
+    order, with the clock when it started)."""
+    import sims.video.v4l2_server as server_module
+
+    clock = _FakeClock()
+    monkeypatch.setattr(server_module, "time", clock)
+    producer = RowNumbers()
+    producer.renders_ahead = True
+    asked: list[tuple[int, int]] = []
+    original = producer.fields
+
+    def fields(frame, t_first, t_second, fmt):
+        asked.append((frame, clock.now))
+        return original(frame, t_first, t_second, fmt)
+
+    producer.fields = fields
+    device = GrabberDevice(producer, BT601, PAL)
+    device.ioctl("s_fmt", {"width": 720, "height": 576, "fourcc": "GREY",
+                           "field": v.FIELD_INTERLACED})
+    device.ioctl("reqbufs", {"count": 4})
+    for index in range(4):
+        device.ioctl("qbuf", {"index": index})
+    device.ioctl("streamon", {})
+    render_free_at = [0]       # the one render thread: a render starts when it is free
+
+    def took(n: int) -> int:
+        return round(render_ms.get(n, 10.0) * 1e6)
+
+    def compute(fn):
+        if isinstance(getattr(fn, "__self__", None), _Done):
+            return fn()
+        clock.now = max(clock.now, render_free_at[0])
+        result = fn()
+        clock.now += took(asked[-1][0])
+        render_free_at[0] = clock.now
+        return result
+
+    def submit(fn):
+        start = max(clock.now, render_free_at[0])
+        saved, clock.now = clock.now, start
+        result = fn()
+        clock.now = saved
+        render_free_at[0] = start + took(asked[-1][0])
+        done = _Done(clock, result, render_free_at[0] - clock.now)
+        return done
+
+    delivered: list[int] = []
+
+    def send(event):
+        delivered.append(event["sequence"])
+        device.ioctl("qbuf", {"index": event["index"]})
+
+    def wait_until(mono_ns):
+        clock.now = max(clock.now, mono_ns)
+        return True
+
+    for _ in range(frames):
+        clock.now = max(clock.now, device.next_event_ns())
+        device.run_frame(send, wait_until, compute, submit if ahead else None)
+    return delivered, device.counters, asked
+
+
+def test_the_next_frame_is_made_ahead_from_its_own_exposure_instants(monkeypatch):
+    delivered, counters, asked = _stream(monkeypatch, {}, ahead=True)
+    assert delivered == list(range(8)) and counters.overrun == 0
+    assert counters.ahead == 7                 # every frame after the first was made ahead
+    frame_ns = 40_000_000
+    t0 = asked[0][1]
+    assert [frame for frame, _ in asked] == list(range(9))   # each made once, in order
+    # frame n+1 is started as frame n begins (the first, when frame 0 is made): a period
+    # before its own frame
+    for frame, started in asked[1:]:
+        assert started == max(t0 + (frame - 1) * frame_ns, t0 + 10_000_000)
+
+
+def test_a_render_longer_than_a_frame_loses_nothing_when_made_ahead(monkeypatch):
+    slow = {3: 95.0}           # one frame takes 2.4 periods to make: the next would be lost
+    delivered, counters, _ = _stream(monkeypatch, slow, ahead=True)
+    assert delivered == list(range(8)) and counters.overrun == 0
+    # made on demand (no rendering ahead) the same render costs a frame
+    delivered, counters, _ = _stream(monkeypatch, slow, ahead=False)
+    assert counters.overrun == 1 and delivered == [0, 1, 2, 3, 5, 6, 7, 8]
+
+
+def test_a_frame_made_ahead_is_discarded_when_the_stream_changes(monkeypatch):
+    import sims.video.v4l2_server as server_module
+
+    _stream(monkeypatch, {}, ahead=True, frames=2)
+    clock = server_module.time
+    producer = RowNumbers()
+    producer.renders_ahead = True
+    device = GrabberDevice(producer, BT601, PAL)
+    device.ioctl("reqbufs", {"count": 2})
+    device.ioctl("qbuf", {"index": 0})
+    device.ioctl("qbuf", {"index": 1})
+    device.ioctl("streamon", {})
+    sent: list[dict] = []
+    for _ in range(2):
+        clock.now = device.next_event_ns()
+        device.run_frame(sent.append, lambda ns: True, lambda fn: fn(),
+                         lambda fn: _Done(clock, fn(), 0))
+        device.ioctl("qbuf", {"index": sent[-1]["index"]})
+    assert device.counters.ahead == 1
+    device.lose_signal(1.0)                    # the frame made ahead is not the one that came
+    clock.now = device.next_event_ns()
+    device.run_frame(sent.append, lambda ns: True, lambda fn: fn(), None)
+    assert device.counters.ahead_discarded == 1 and len(sent) == 2
