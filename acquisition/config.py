@@ -7,6 +7,7 @@ registry (:mod:`acquisition.registry`).
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from collections.abc import Mapping
 from typing import Any
@@ -16,6 +17,7 @@ from acquisition.errors import ConfigError
 from bus import schema
 from bus.config import key_chunk, parse_bus
 from bus.config import table as _table
+from bus.ros2 import name_problem, parse_ros2
 from bus.schema import Key, SchemaError
 
 SIM_KEYS = (
@@ -78,10 +80,11 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
     from acquisition.registry import kind_keys, kind_names, validate_devices
 
     for top in data:
-        if top not in ("bus", "sim", "device", "worker"):
-            raise ConfigError(path, "unknown top-level table (known: bus, sim, device, worker)",
-                              key=top)
-    bus = parse_bus(_table(path, data, "bus"), path)
+        if top not in ("bus", "ros2", "sim", "device", "worker"):
+            raise ConfigError(path, "unknown top-level table (known: bus, ros2, sim, device, "
+                              "worker)", key=top)
+    bus = dataclasses.replace(parse_bus(_table(path, data, "bus"), path),
+                              ros2=parse_ros2(_table(path, data, "ros2"), path))
     try:
         sim = SimConfig(**schema.apply(SIM_KEYS, _table(path, data, "sim")))
     except SchemaError as exc:
@@ -110,6 +113,9 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
         except SchemaError as exc:
             raise ConfigError(path, str(exc), device=label, key=exc.key) from exc
         name = values.pop("name")
+        problem = name_problem(name) if bus.ros2.enabled else None
+        if problem:
+            raise ConfigError(path, problem, device=name, key="name")
         if name in seen:
             raise ConfigError(path, "duplicate device name", device=name, key="name")
         seen.add(name)

@@ -33,6 +33,8 @@ from acquisition.supervisor import LinkSupervisor
 from acquisition.threads import prompt_thread_handoff
 from bus import messages
 from bus.errors import ConfigError
+from bus.ros2 import DIAGNOSTICS_TOPIC
+from bus.ros2_node import Ros2Node
 from bus.sdnotify import Notifier
 from bus.session import JsonQueryable, open_session
 from drivers.clock import WallClockMap
@@ -158,6 +160,9 @@ class Daemon:
                               key="twin")
         self.twins = twins
         self.session: zenoh.Session | None = None
+        self.ros2: Ros2Node | None = None     # [ros2] enabled: the daemon's ROS 2 node
+        self._ros_diagnostics: Any = None     # its /diagnostics topic
+        self._ros_diagnostics_seq = 0
         self.devices: dict[str, DeviceRuntime] = {}
         self.supervisors: list[LinkSupervisor] = []
         self.temperatures: dict[str, TemperatureFeed] = {}
@@ -182,6 +187,13 @@ class Daemon:
             self.twins.start(self.stop_event)
         self.session = open_session(self.config.bus)
         prefix = self.config.bus.prefix
+        ros2 = self.config.bus.ros2
+        if ros2.enabled:
+            self.ros2 = Ros2Node(self.session, ros2, ros2.node)
+            self._ros_diagnostics = self.ros2.publisher(
+                DIAGNOSTICS_TOPIC, messages.DIAGNOSTIC_ARRAY, priority=zenoh.Priority.DATA_LOW,
+                express=False)
+            self._ros_diagnostics.set_alive(True)
         for device in self.config.devices:
             # sonars: air temperature (speed of sound); PSDs: sensor temperature (dark current)
             feed = TemperatureFeed(device.params.get(
@@ -195,7 +207,7 @@ class Daemon:
             twin_port = self.twins.port_for(configs[0]) if self.twins is not None else None
             port = twin_port or configs[0].params.get("port", "")
             runtimes = [DeviceRuntime(c, kind, prefix, self.session, self.clock.to_wall_ns,
-                                      len(configs)) for c in configs]
+                                      len(configs), self.ros2) for c in configs]
             for runtime in runtimes:
                 self.devices[runtime.name] = runtime
             ctx = SessionContext(temperature_c=self.temperatures.__getitem__,
@@ -261,17 +273,32 @@ class Daemon:
         while not self.stop_event.wait(0.1):
             now = time.monotonic()
             due = now >= next_tick
+            arrays = []
             for name, device in self.devices.items():
                 if due or device.state != states[name]:
                     states[name] = device.state
                     try:
-                        device.publish_diagnostics()
+                        arrays.append(device.publish_diagnostics())
                     except Exception:  # noqa: BLE001 - diagnostics must never stop the daemon
                         log.exception("diagnostics for %s", name)
+            if arrays and self._ros_diagnostics is not None:
+                self._publish_ros_diagnostics([a for a in arrays if a is not None])
             if due:
                 next_tick += 1.0
                 if next_tick < now:
                     next_tick = now + 1.0
+
+    def _publish_ros_diagnostics(self, arrays: list[Any]) -> None:
+        """The devices' statuses of this round in one DiagnosticArray on ``/diagnostics``,
+        as a ROS node's diagnostic updater publishes them (rqt_robot_monitor reads it)."""
+        if not arrays:
+            return
+        statuses = [status for array in arrays for status in array.status]
+        stamp = self.clock.to_wall_ns(time.monotonic_ns())
+        message = messages.DiagnosticArray(header=messages.header(stamp, ""), status=statuses)
+        self._ros_diagnostics_seq += 1
+        self._ros_diagnostics.put(messages.serialize(message, messages.DIAGNOSTIC_ARRAY),
+                                  self._ros_diagnostics_seq, stamp)
 
     def run(self, duration_s: float | None = None, deadline: float | None = None) -> None:
         """Turn the main loop until stopped or a reload is requested; with ``duration_s``,
@@ -343,6 +370,8 @@ class Daemon:
             subscriber.undeclare()
         for device in self.devices.values():
             device.close()
+        if self.ros2 is not None:
+            self.ros2.close()
         if self.session is not None:
             self.session.close()
         if self.twins is not None:

@@ -14,6 +14,7 @@ import zenoh
 from acquisition.device_config import DeviceConfig
 from acquisition.kind import DeviceKind
 from bus import messages
+from bus.ros2_node import Ros2Node
 from bus.session import Presence, StreamPublisher
 from drivers.session import ChannelStats
 
@@ -67,7 +68,7 @@ class DeviceRuntime:
 
     def __init__(self, config: DeviceConfig, kind: DeviceKind, prefix: str,
                  session: zenoh.Session | None, to_wall_ns: Callable[[int], int],
-                 link_size: int = 1) -> None:
+                 link_size: int = 1, ros2_node: Ros2Node | None = None) -> None:
         self.config = config
         self.kind = kind
         self.name = config.name
@@ -82,6 +83,11 @@ class DeviceRuntime:
         self.publishers = {} if session is None else {
             stream: StreamPublisher(session, f"{self.key}/{stream}", msgtype, express=express)
             for stream, msgtype in kind.streams(config).items()}
+        if ros2_node is not None:     # each stream also on /<namespace>/<device>/<stream>
+            for stream, publisher in self.publishers.items():
+                publisher.mirror = ros2_node.publisher(
+                    ros2_node.config.topic(config.name, stream), publisher.msgtype,
+                    express=express)
         self.diagnostics = None if session is None else StreamPublisher(
             session, f"{self.key}/diagnostics", messages.DIAGNOSTIC_ARRAY,
             priority=zenoh.Priority.DATA_LOW, express=False)
@@ -115,6 +121,9 @@ class DeviceRuntime:
                 self.state_since = time.monotonic()
         if changed and self.presence is not None:
             self.presence.set(state == STREAMING)
+            for publisher in self.publishers.values():   # the ROS topics' MP tokens too
+                if publisher.mirror is not None:
+                    publisher.mirror.set_alive(state == STREAMING)
         return changed
 
     def record(self, value: Any, receive_ns: int) -> None:
@@ -197,10 +206,13 @@ class DeviceRuntime:
         return messages.DiagnosticArray(header=messages.header(now, self.config.frame_id),
                                         status=[status]), now
 
-    def publish_diagnostics(self) -> None:
-        if self.diagnostics is not None:
-            message, stamp = self.diagnostic_message()
-            self.diagnostics.publish(message, stamp)
+    def publish_diagnostics(self) -> Any:
+        """Publish the device's DiagnosticArray; returns it (None: no session)."""
+        if self.diagnostics is None:
+            return None
+        message, stamp = self.diagnostic_message()
+        self.diagnostics.publish(message, stamp)
+        return message
 
     def close(self) -> None:
         if self.presence is not None:

@@ -11,6 +11,7 @@ from typing import Any
 
 from bus import schema
 from bus.errors import ConfigError, zenoh_error_text
+from bus.ros2 import Ros2Config
 from bus.schema import Key, SchemaError
 
 __all__ = ["BUS_KEYS", "DEFAULT_LISTEN", "BusConfig", "key_chunk", "parse_bus", "table"]
@@ -68,6 +69,7 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     zenoh_config: str = ""
+    ros2: Ros2Config = Ros2Config()     # the [ros2] table (bus.ros2.parse_ros2)
 
 
 def table(path: str, data: Mapping[str, Any], name: str) -> Mapping[str, Any]:

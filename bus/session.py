@@ -25,13 +25,16 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from bus import attachment, messages
 from bus.config import BusConfig
 from bus.errors import BusError, zenoh_error_text
+
+if TYPE_CHECKING:
+    from bus.ros2_node import Ros2Publisher
 
 
 def zenoh_config(bus: BusConfig, as_tool: bool = False) -> zenoh.Config:
@@ -85,7 +88,9 @@ def open_session(bus: BusConfig, as_tool: bool = False, wait_s: float | None = 0
 
 
 class StreamPublisher:
-    """Publishes one stream's messages with a sequence number from 1 and the attachment."""
+    """Publishes one stream's messages with a sequence number from 1 and the attachment;
+    with a ``mirror`` (:class:`bus.ros2_node.Ros2Publisher`), each also on its ROS 2 topic,
+    with the same sequence number and stamp."""
 
     def __init__(self, session: zenoh.Session, key: str, msgtype: str,
                  priority: zenoh.Priority = zenoh.Priority.DATA_HIGH,
@@ -95,6 +100,7 @@ class StreamPublisher:
         self.gid = attachment.gid_for(key)
         self.seq = 0
         self.failures = 0
+        self.mirror: Ros2Publisher | None = None
         self._publisher = session.declare_publisher(
             key, encoding=messages.encoding(msgtype),
             congestion_control=zenoh.CongestionControl.DROP, priority=priority, express=express)
@@ -110,9 +116,13 @@ class StreamPublisher:
                                 attachment=attachment.encode(self.seq, stamp_wall_ns, self.gid))
         except zenoh.ZError:
             self.failures += 1
+        if self.mirror is not None:
+            self.mirror.put(payload, self.seq, stamp_wall_ns)
         return self.seq
 
     def close(self) -> None:
+        if self.mirror is not None:
+            self.mirror.close()
         with contextlib.suppress(zenoh.ZError):
             self._publisher.undeclare()
 

@@ -17,6 +17,7 @@ from typing import Any
 from acquisition import config as devices_config
 from acquisition.config import Config
 from bus.errors import ConfigError
+from bus.ros2 import name_problem
 from processing.config import WorkerConfig, parse_workers
 
 __all__ = ["DEFAULT_ROBOT", "RobotConfig", "load", "load_default", "parse"]
@@ -36,7 +37,13 @@ def parse(data: Mapping[str, Any], path: str) -> RobotConfig:
     base = devices_config.parse(data, path)
     _check_scenario(base)
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Config)}
-    return RobotConfig(**fields, workers=parse_workers(data, path))
+    workers = parse_workers(data, path)
+    if base.bus.ros2.enabled:        # a worker's name is part of its ROS node and topics
+        for spec in workers:
+            problem = name_problem(spec.name)
+            if problem:
+                raise ConfigError(path, problem, device=spec.name, key="name")
+    return RobotConfig(**fields, workers=workers)
 
 
 def _check_scenario(config: Config) -> None:

@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 from bus import attachment, messages
 from bus.config import BusConfig
+from bus.ros2_node import Ros2Node
 from bus.schema import Key
 from bus.sdnotify import Notifier
 from bus.session import JsonQueryable, StreamPublisher, open_session
@@ -59,6 +60,7 @@ class Worker(abc.ABC):
         self.prefix = config.bus.prefix
         self.base_key = f"{self.prefix}/processing/{spec.name}"
         self.session: Any = None
+        self.ros2: Ros2Node | None = None   # [ros2] enabled: node <node>_<worker>
         self.publishers: dict[str, StreamPublisher] = {}
         self.counters = {"received": 0, "processed": 0, "dropped": 0, "undecodable": 0,
                          "errors": 0, "published": 0}
@@ -85,6 +87,10 @@ class Worker(abc.ABC):
         publisher = self.publishers.get(stream)
         if publisher is None:
             publisher = StreamPublisher(self.session, f"{self.base_key}/{stream}", msgtype)
+            if self.ros2 is not None:      # also on /<namespace>/processing/<worker>/<stream>
+                publisher.mirror = self.ros2.publisher(
+                    self.ros2.config.topic("processing", self.spec.name, stream), msgtype)
+                publisher.mirror.set_alive(True)
             self.publishers[stream] = publisher
         publisher.publish(message, stamp_ns)
         self.counters["published"] += 1
@@ -113,6 +119,9 @@ class Worker(abc.ABC):
         own = session is None
         self.session = session or open_session(self.config.bus, as_tool=True, wait_s=None,
                                                stop=stop)
+        ros2 = self.config.bus.ros2
+        if ros2.enabled:
+            self.ros2 = Ros2Node(self.session, ros2, f"{ros2.node}_{self.spec.name}")
         subscribers = [self.session.declare_subscriber(k, enqueue) for k in self.inputs()]
         status = JsonQueryable(self.session, f"{self.base_key}/status", self.status)
         notifier.ready(f"{self.spec.name}: subscribed")
@@ -136,6 +145,8 @@ class Worker(abc.ABC):
             status.close()
             for publisher in self.publishers.values():
                 publisher.close()
+            if self.ros2 is not None:
+                self.ros2.close()
             if own:
                 self.session.close()
         return 0

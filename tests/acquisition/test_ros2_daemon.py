@@ -1,0 +1,133 @@
+"""The daemon with ``[ros2] enabled`` over twins, seen as a ROS 2 machine running rmw_zenoh
+would see it: read with the test-side graph reader (:mod:`tests.ros2_graph`, written from
+rmw_zenoh's design document), decoded with rosbags."""
+
+from __future__ import annotations
+
+import queue
+
+import pytest
+import zenoh
+
+from acquisition.config import ConfigError, parse
+from bus import messages, ros2
+from tests.conftest import free_port, wait_for
+from tests.ros2_graph import JAZZY, TopicEcho, graph
+from tests.ros2_graph import parse as parse_entity
+
+SONAR = {"name": "sonar_front", "kind": "maxbotix", "model": "LV", "twin": True,
+         "reconnect_min_s": 0.05, "reconnect_max_s": 0.2}
+
+
+def config(tmp_path, *devices, ros2_table=None):
+    data = {"bus": {"prefix": f"r{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+            "ros2": {"enabled": True, **(ros2_table or {})},
+            "sim": {"link_dir": str(tmp_path / "links")},
+            "device": list(devices)}
+    return parse(data, str(tmp_path / "robot.toml"))
+
+
+def test_a_range_stream_is_a_ros_topic_with_its_graph(tmp_path, daemon_and_client):
+    cfg = config(tmp_path, SONAR)
+    daemon, client = daemon_and_client(cfg)
+    wait_for(lambda: daemon.devices["sonar_front"].state == "STREAMING", 15, "streaming")
+    entities = graph(client)
+    nodes = [e for e in entities if e.kind == "NN"]
+    assert [(n.node, n.namespace) for n in nodes] == [("percept", "/")]
+    node = nodes[0]
+    assert node.node_id == node.entity_id
+    topics = {e.topic: e for e in entities if e.kind == "MP"}
+    assert set(topics) == {"/sonar_front/range", "/diagnostics"}
+    entity = topics["/sonar_front/range"]
+    assert entity.type_name == "sensor_msgs::msg::dds_::Range_"
+    assert entity.type_hash == JAZZY.hash_rihs01("sensor_msgs/msg/Range")
+    assert (entity.zid, entity.node_id, entity.node) == (node.zid, node.node_id, "percept")
+    assert entity.zid == str(daemon.session.zid())
+    qos = ros2.parse_qos(entity.qos)
+    assert (qos.reliability, qos.durability, qos.history) == (
+        ros2.RELIABLE, ros2.VOLATILE, ros2.KEEP_LAST)
+
+    echo = TopicEcho(client, 0, entity)
+    try:
+        got = echo.wait(8)
+    finally:
+        echo.close()
+    assert len(got) >= 8
+    seqs = [a[0] for _, a in got]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))      # +1 per message
+    gids = {a[2] for _, a in got}
+    assert gids == {ros2.gid_of(entity.key)}                      # as rmw_zenoh derives it
+    for message, (_, stamp, _) in got:
+        assert message.radiation_type == 0                        # ULTRASOUND
+        assert message.header.frame_id == "sonar_front"
+        assert stamp == message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
+        assert message.range > 0
+
+    diagnostics = TopicEcho(client, 0, topics["/diagnostics"])
+    try:
+        arrays = diagnostics.wait(1)
+    finally:
+        diagnostics.close()
+    assert any(s.name.endswith("sonar_front") for m, _ in arrays for s in m.status)
+
+
+def test_a_topics_token_lives_while_its_device_streams(tmp_path, daemon_and_client):
+    cfg = config(tmp_path, SONAR, ros2_table={"namespace": "/robot1", "domain_id": 7})
+    daemon, client = daemon_and_client(cfg)
+    events: queue.Queue = queue.Queue()
+    listener = client.liveliness().declare_subscriber("@ros2_lv/7/**/MP/**", events.put,
+                                                      history=True)
+
+    def next_topic_event():
+        while True:
+            sample = events.get(timeout=15)
+            entity = parse_entity(str(sample.key_expr))
+            if entity.topic == "/robot1/sonar_front/range":
+                return sample.kind
+
+    try:
+        assert next_topic_event() == zenoh.SampleKind.PUT
+        daemon.twins.by_device["sonar_front"].twin.unplug()
+        assert next_topic_event() == zenoh.SampleKind.DELETE
+        assert daemon.devices["sonar_front"].state != "STREAMING"
+        names = {(e.kind, e.namespace, e.node) for e in graph(client, 7)}
+        assert ("NN", "/robot1", "percept") in names        # the node stays
+        daemon.twins.by_device["sonar_front"].twin.replug()
+        assert next_topic_event() == zenoh.SampleKind.PUT
+    finally:
+        listener.undeclare()
+
+
+def test_nothing_on_ros_keys_when_ros2_is_off(tmp_path, daemon_and_client):
+    data = {"bus": {"prefix": f"r{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+            "sim": {"link_dir": str(tmp_path / "links")}, "device": [SONAR]}
+    cfg = parse(data, str(tmp_path / "robot.toml"))
+    daemon, client = daemon_and_client(cfg)
+    wait_for(lambda: daemon.devices["sonar_front"].state == "STREAMING", 15, "streaming")
+    assert graph(client, timeout=1.0) == []
+
+
+def test_a_device_name_that_is_no_ros_name_is_refused_with_ros2_on(tmp_path):
+    bad = {**SONAR, "name": "sonar-front"}
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, bad)
+    error = caught.value
+    assert (error.path, error.device, error.key) == (str(tmp_path / "robot.toml"),
+                                                     "sonar-front", "name")
+    data = {"bus": {}, "device": [bad]}                     # fine with [ros2] off
+    assert parse(data, "robot.toml").devices[0].name == "sonar-front"
+
+
+def test_the_mirror_puts_nothing_until_a_subscriber_matches(tmp_path, daemon_and_client):
+    cfg = config(tmp_path, SONAR)
+    daemon, client = daemon_and_client(cfg)
+    mirror = daemon.devices["sonar_front"].publishers["range"].mirror
+    wait_for(lambda: daemon.devices["sonar_front"].state == "STREAMING", 15, "streaming")
+    assert mirror.matching is False
+    subscriber = client.declare_subscriber(mirror.key, lambda s: None)
+    try:
+        wait_for(lambda: mirror.matching, 10, "the matching listener")
+    finally:
+        subscriber.undeclare()
+    wait_for(lambda: not mirror.matching, 10, "no subscriber")
+    assert messages.type_hash(messages.RANGE) in mirror.key
