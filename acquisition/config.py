@@ -17,7 +17,7 @@ from acquisition.errors import ConfigError
 from bus import schema
 from bus.config import key_chunk, parse_bus
 from bus.config import table as _table
-from bus.ros2 import name_problem, parse_ros2
+from bus.ros2 import ROS_INPUT, name_problem, parse_ros2, topic_problem
 from bus.schema import Key, SchemaError
 
 SIM_KEYS = (
@@ -126,6 +126,7 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
             raise ConfigError(path, str(exc), device=name, key=f"faults.{exc.key}") from exc
         common = {k.name for k in COMMON_DEVICE_KEYS}
         params = {k: v for k, v in values.items() if k not in common}
+        _check_ros_inputs(path, name, params)
         devices.append(DeviceConfig(
             name=name, kind=values["kind"], twin=values["twin"],
             frame_id=values["frame_id"] or name, mount=tuple(values["mount"]),
@@ -135,6 +136,15 @@ def parse(data: Mapping[str, Any], path: str) -> Config:
     config = Config(path, bus, sim, tuple(devices))
     validate_devices(config)
     return config
+
+
+def _check_ros_inputs(path: str, owner: str, params: Mapping[str, Any]) -> None:
+    """An input key (``*_key``) naming a ROS 2 topic (``ros2:/a/b``) names a valid one."""
+    for key, value in params.items():
+        if key.endswith("_key") and isinstance(value, str) and value.startswith(ROS_INPUT):
+            problem = topic_problem(value[len(ROS_INPUT):])
+            if problem:
+                raise ConfigError(path, problem, device=owner, key=key)
 
 
 def read_toml(path: str) -> dict[str, Any]:

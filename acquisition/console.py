@@ -111,4 +111,13 @@ def format_status(status: dict[str, Any]) -> list[str]:
     errors = [str(d.get("last_error") or "") for d in devices]
     lines += format_table([h for h, _, _ in STATUS_COLUMNS], rows,
                           [r for _, _, r in STATUS_COLUMNS], "last error", errors)
+    ros2 = status.get("ros2")
+    if ros2:
+        topics = ros2.get("topics", [])
+        alive = sum(1 for t in topics if t.get("alive"))
+        lines.append(f"ROS 2: node {ros2['namespace']}/{ros2['node']}, domain "
+                     f"{ros2['domain_id']}, {alive} of {len(topics)} topics up")
+        for topic in topics:
+            if topic.get("subscribers"):
+                lines.append(f"  {topic['topic']} <- {', '.join(topic['subscribers'])}")
     return lines

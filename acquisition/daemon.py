@@ -33,7 +33,8 @@ from acquisition.supervisor import LinkSupervisor
 from acquisition.threads import prompt_thread_handoff
 from bus import messages
 from bus.errors import ConfigError
-from bus.ros2 import DIAGNOSTICS_TOPIC
+from bus.ros2 import DIAGNOSTICS_TOPIC, input_key
+from bus.ros2_graph import Ros2Graph
 from bus.ros2_node import Ros2Node
 from bus.sdnotify import Notifier
 from bus.session import JsonQueryable, open_session
@@ -163,6 +164,7 @@ class Daemon:
         self.ros2: Ros2Node | None = None     # [ros2] enabled: the daemon's ROS 2 node
         self._ros_diagnostics: Any = None     # its /diagnostics topic
         self._ros_diagnostics_seq = 0
+        self.ros2_graph: Ros2Graph | None = None   # the ROS 2 graph's tokens, for status
         self.devices: dict[str, DeviceRuntime] = {}
         self.supervisors: list[LinkSupervisor] = []
         self.temperatures: dict[str, TemperatureFeed] = {}
@@ -194,12 +196,14 @@ class Daemon:
                 DIAGNOSTICS_TOPIC, messages.DIAGNOSTIC_ARRAY, priority=zenoh.Priority.DATA_LOW,
                 express=False)
             self._ros_diagnostics.set_alive(True)
+            self.ros2_graph = Ros2Graph(self.session, ros2.domain_id)
         for device in self.config.devices:
             # sonars: air temperature (speed of sound); PSDs: sensor temperature (dark current)
             feed = TemperatureFeed(device.params.get(
                 "air_temperature_c", device.params.get("temperature_c", 20.0)))
             self.temperatures[device.name] = feed
-            key = get_kind(device.kind).temperature_key(device)
+            key = input_key(get_kind(device.kind).temperature_key(device),
+                            self.config.bus.ros2.domain_id)   # "ros2:/topic" too
             if key:
                 self._subscribers.append(self.session.declare_subscriber(key, feed.on_sample))
         for (kind_name, link), configs in links(self.config).items():
@@ -238,7 +242,20 @@ class Daemon:
         return {"prefix": self.config.bus.prefix,
                 "uptime_s": round(self.monotonic() - self.started_at, 3),
                 "healthy": self.healthy(),
-                "devices": [d.snapshot() for d in self.devices.values()]}
+                "devices": [d.snapshot() for d in self.devices.values()],
+                **({} if self.ros2 is None else {"ros2": self.ros2_status()})}
+
+    def ros2_status(self) -> dict[str, Any]:
+        """The daemon's ROS 2 node, its topics (alive: the device streams) and, per topic,
+        the ROS nodes subscribing to it (their ``MS`` tokens)."""
+        assert self.ros2 is not None
+        cfg = self.ros2.config
+        subscribers = {} if self.ros2_graph is None else self.ros2_graph.subscribers()
+        topics = [{"topic": p.topic, "type": p.msgtype, "alive": p.alive,
+                   "subscribers": subscribers.get(p.topic, [])}
+                  for p in self.ros2.publishers]
+        return {"domain_id": cfg.domain_id, "namespace": cfg.namespace, "node": self.ros2.name,
+                "zid": self.ros2.zid, "topics": topics}
 
     def effective_config(self) -> dict[str, Any]:
         bus = self.config.bus
@@ -370,6 +387,8 @@ class Daemon:
             subscriber.undeclare()
         for device in self.devices.values():
             device.close()
+        if self.ros2_graph is not None:
+            self.ros2_graph.close()
         if self.ros2 is not None:
             self.ros2.close()
         if self.session is not None:

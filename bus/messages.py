@@ -246,12 +246,19 @@ def encoding(msgtype: str) -> zenoh.Encoding:
     return zenoh.Encoding.APPLICATION_CDR.with_schema(msgtype)
 
 
-def msgtype_of(enc: zenoh.Encoding) -> str | None:
-    """The ROS type named by a sample's encoding, or None when it is not CDR with a schema."""
+def msgtype_of(enc: zenoh.Encoding, key: str = "") -> str | None:
+    """The ROS type named by a sample's encoding, or (rmw_zenoh sets none) by its ``key``
+    when that is an rmw_zenoh data key; None when neither names a type we know."""
     text = str(enc)
     prefix = "application/cdr;"
     if text.startswith(prefix) and text[len(prefix):] in TYPESTORE.types:
         return text[len(prefix):]
+    if key:
+        from bus.ros2 import msgtype_of_key
+
+        msgtype = msgtype_of_key(key)
+        if msgtype in TYPESTORE.types:
+            return msgtype
     return None
 
 

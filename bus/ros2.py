@@ -49,9 +49,10 @@ from bus import schema
 from bus.errors import ConfigError
 from bus.schema import Key, SchemaError
 
-__all__ = ["ADMIN_SPACE", "QoS", "ROS2_KEYS", "Ros2Config", "data_key", "dds_type", "gid_of",
-           "mangle", "name_problem", "node_token", "parse_qos", "parse_ros2", "parse_token",
-           "entity_token", "topic_name"]
+__all__ = ["ADMIN_SPACE", "QoS", "ROS2_KEYS", "ROS_INPUT", "Ros2Config", "Token", "data_key",
+           "dds_type", "entity_token", "gid_of", "input_key", "mangle", "msgtype_of_key",
+           "name_problem", "node_token", "parse_qos", "parse_ros2", "parse_token",
+           "topic_name", "topic_of_key", "topic_problem"]
 
 ADMIN_SPACE = "@ros2_lv"
 NODE, PUBLISHER, SUBSCRIPTION, SERVICE, CLIENT = "NN", "MP", "MS", "SS", "SC"
@@ -128,6 +129,55 @@ def topic_name(namespace: str, *parts: str) -> str:
     """``/<namespace>/<part>/<part>...`` (an empty namespace left out)."""
     chunks = [c for c in (namespace.strip("/"), *parts) if c]
     return "/" + "/".join(chunks)
+
+
+ROS_INPUT = "ros2:"
+_DDS_TYPE_RE = re.compile(r"^([A-Za-z0-9_]+)::([A-Za-z0-9_]+)::dds_::([A-Za-z0-9_]+)_$")
+
+
+def topic_problem(topic: str) -> str | None:
+    """Why ``topic`` is not an absolute ROS topic name (``/a/b``), or None."""
+    parts = topic[1:].split("/") if topic.startswith("/") else []
+    if not parts or any(name_problem(p) for p in parts):
+        return (f"{topic!r} is not an absolute ROS topic name (e.g. /ambient/temperature: "
+                "tokens of letters, digits and '_')")
+    return None
+
+
+def input_key(spec: str, domain_id: int) -> str:
+    """An input's key expression: ``ros2:/ambient/temperature`` is that ROS topic's rmw_zenoh
+    data key, any type (``<domain>/ambient/temperature/*/*``: the type and its hash are the
+    last two chunks); anything else is a Zenoh key expression already. Raises ValueError for
+    a ``ros2:`` spec that names no topic (configs check first: :func:`topic_problem`)."""
+    if not spec.startswith(ROS_INPUT):
+        return spec
+    topic = spec[len(ROS_INPUT):]
+    problem = topic_problem(topic)
+    if problem:
+        raise ValueError(problem)
+    return f"{domain_id}/{topic[1:]}/*/*"
+
+
+def msgtype_of_key(key: str) -> str | None:
+    """The ROS type of an rmw_zenoh data key (``.../sensor_msgs::msg::dds_::Range_/RIHS01_..``
+    -> ``sensor_msgs/msg/Range``), or None when the key is not one."""
+    parts = key.split("/")
+    if len(parts) < 4:
+        return None
+    match = _DDS_TYPE_RE.match(parts[-2])
+    if match is None or not (parts[-1].startswith("RIHS01_")
+                             or parts[-1] == "TypeHashNotSupported"):
+        return None
+    return "/".join(match.groups())
+
+
+def topic_of_key(key: str) -> str | None:
+    """The topic of an rmw_zenoh data key (``0/sonar_front/range/<type>/<hash>`` ->
+    ``/sonar_front/range``), or None when the key is not one."""
+    if msgtype_of_key(key) is None:
+        return None
+    parts = key.split("/")
+    return "/" + "/".join(parts[1:-2]) if len(parts) > 3 and parts[0].isdigit() else None
 
 
 def dds_type(msgtype: str) -> str:

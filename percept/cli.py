@@ -243,7 +243,7 @@ def describe_sample(sample: Any) -> dict[str, Any]:
             out.update(seq=att.seq, time_ns=att.time_ns, source=att.gid.hex())
         except ValueError:
             out["attachment"] = "undecodable"
-    msgtype = messages.msgtype_of(sample.encoding)
+    msgtype = messages.msgtype_of(sample.encoding, out["key"])
     out["type"] = msgtype or str(sample.encoding)
     payload = sample.payload.to_bytes()
     if msgtype is not None:
@@ -262,9 +262,15 @@ def describe_sample(sample: Any) -> dict[str, Any]:
 def cmd_echo(args: argparse.Namespace) -> int:
     import queue
 
+    from bus.ros2 import input_key
     from bus.session import open_session
 
     config = _load(args.config, args.listen)
+    try:
+        keyexpr = input_key(args.keyexpr, config.bus.ros2.domain_id)   # ros2:/topic
+    except ValueError as exc:
+        print(f"percept echo: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     _install_signals(stop)
     samples: queue.Queue[Any] = queue.Queue(maxsize=10000)
@@ -278,7 +284,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
             except queue.Full:
                 dropped[0] += 1
 
-        subscriber = session.declare_subscriber(args.keyexpr, enqueue)
+        subscriber = session.declare_subscriber(keyexpr, enqueue)
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         try:
             while not stop.is_set() and (args.count is None or received < args.count):
@@ -441,7 +447,8 @@ JSON lines on stdin, e.g. {"name": "sonar_front", "fault": "unplug"}.""")
     echo = _command(sub, "echo", "print decoded samples from the bus", """\
 Subscribe to a key expression on the daemon's bus and print each sample decoded, one line
 each.""")
-    echo.add_argument("keyexpr", help="Zenoh key expression, e.g. 'robot/**'")
+    echo.add_argument("keyexpr", help="Zenoh key expression, e.g. 'robot/**', or a ROS 2 "
+                      "topic as ros2:/sonar_front/range (its rmw_zenoh key, any type)")
     echo.add_argument("--count", type=int, metavar="N",
                       help="exit after N samples (exit 1 if fewer came before --timeout)")
     echo.add_argument("--json", action="store_true",

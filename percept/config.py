@@ -17,7 +17,7 @@ from typing import Any
 from acquisition import config as devices_config
 from acquisition.config import Config
 from bus.errors import ConfigError
-from bus.ros2 import name_problem
+from bus.ros2 import ROS_INPUT, name_problem, topic_problem
 from processing.config import WorkerConfig, parse_workers
 
 __all__ = ["DEFAULT_ROBOT", "RobotConfig", "load", "load_default", "parse"]
@@ -38,6 +38,15 @@ def parse(data: Mapping[str, Any], path: str) -> RobotConfig:
     _check_scenario(base)
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Config)}
     workers = parse_workers(data, path)
+    for spec in workers:             # inputs naming ROS 2 topics (ros2:/a/b) name valid ones
+        for index, key in enumerate(spec.inputs):
+            if key.startswith(ROS_INPUT) and topic_problem(key[len(ROS_INPUT):]):
+                raise ConfigError(path, topic_problem(key[len(ROS_INPUT):]) or "",
+                                  device=spec.name, key=f"inputs[{index}]")
+        for key, value in spec.params.items():
+            if key.endswith("_key") and str(value).startswith(ROS_INPUT):
+                raise ConfigError(path, "a ROS 2 topic (ros2:/...) can be a worker's input "
+                                  "(inputs) but not its " + key, device=spec.name, key=key)
     if base.bus.ros2.enabled:        # a worker's name is part of its ROS node and topics
         for spec in workers:
             problem = name_problem(spec.name)

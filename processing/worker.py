@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 from bus import attachment, messages
 from bus.config import BusConfig
+from bus.ros2 import input_key, topic_of_key
 from bus.ros2_node import Ros2Node
 from bus.schema import Key
 from bus.sdnotify import Notifier
@@ -76,12 +77,15 @@ class Worker(abc.ABC):
     # --- for subclasses -----------------------------------------------------------
     def inputs(self) -> tuple[str, ...]:
         chosen = self.spec.inputs or self.default_inputs
-        return tuple(k.format(prefix=self.prefix) for k in chosen)
+        domain = self.config.bus.ros2.domain_id     # "ros2:/topic": its rmw_zenoh key
+        return tuple(input_key(k.format(prefix=self.prefix), domain) for k in chosen)
 
     @abc.abstractmethod
     def handle(self, key: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         """One decoded input ``message`` of ROS type ``msgtype`` from ``key``, acquired at
-        ``stamp_ns`` (wall clock): compute, and :meth:`publish` what follows."""
+        ``stamp_ns`` (wall clock): compute, and :meth:`publish` what follows. An input read
+        from a ROS 2 topic (``ros2:/sonar_front/range``) comes with its topic as the key,
+        without the leading slash (``sonar_front/range``)."""
 
     def publish(self, stream: str, msgtype: str, message: Any, stamp_ns: int) -> None:
         publisher = self.publishers.get(stream)
@@ -153,7 +157,7 @@ class Worker(abc.ABC):
 
     def _process(self, sample: Any) -> None:
         key = str(sample.key_expr)
-        msgtype = messages.msgtype_of(sample.encoding)
+        msgtype = messages.msgtype_of(sample.encoding, key)
         try:
             if msgtype is None:
                 raise ValueError(f"not a CDR sample with a known type: {sample.encoding}")
@@ -163,8 +167,9 @@ class Worker(abc.ABC):
         except Exception:  # noqa: BLE001 - untrusted input: count it, skip it
             self.counters["undecodable"] += 1
             return
+        topic = topic_of_key(key)    # a ROS 2 input: handled as its topic, "sonar_front/range"
         try:
-            self.handle(key, msgtype, message, stamp)
+            self.handle(key if topic is None else topic[1:], msgtype, message, stamp)
             self.counters["processed"] += 1
         except Exception as exc:  # noqa: BLE001 - one bad input must not stop the worker
             self.counters["errors"] += 1

@@ -131,3 +131,79 @@ def test_the_mirror_puts_nothing_until_a_subscriber_matches(tmp_path, daemon_and
         subscriber.undeclare()
     wait_for(lambda: not mirror.matching, 10, "no subscriber")
     assert messages.type_hash(messages.RANGE) in mirror.key
+
+
+def test_status_lists_the_ros_subscribers_of_each_topic(tmp_path, daemon_and_client):
+    from acquisition.console import format_status
+
+    cfg = config(tmp_path, SONAR)
+    daemon, client = daemon_and_client(cfg)
+    wait_for(lambda: daemon.devices["sonar_front"].state == "STREAMING", 15, "streaming")
+    # what `ros2 topic echo /sonar_front/range` declares (design.md: an MS token of its
+    # node, here /_ros2cli_1234 with ids 0 and 12, sensor-data QoS), and a key that is none
+    range_hash = JAZZY.hash_rihs01("sensor_msgs/msg/Range")
+    echo_token = ("@ros2_lv/0/aa11/0/12/MS/%/%/_ros2cli_1234/%sonar_front%range/"
+                  f"sensor_msgs::msg::dds_::Range_/{range_hash}/2::,5:,:,:,,")
+    tokens = [client.liveliness().declare_token(echo_token),
+              client.liveliness().declare_token("@ros2_lv/0/junk")]
+    try:
+        def subscribers():
+            topics = {t["topic"]: t for t in daemon.status()["ros2"]["topics"]}
+            return topics["/sonar_front/range"]["subscribers"]
+
+        wait_for(lambda: subscribers() == ["/_ros2cli_1234"], 10, "the subscriber's token")
+        status = daemon.status()
+        assert status["ros2"]["node"] == "percept"
+        assert any(t["topic"] == "/diagnostics" and t["alive"] for t in status["ros2"]["topics"])
+        text = "\n".join(format_status(status))
+        assert "/sonar_front/range <- /_ros2cli_1234" in text
+        assert daemon.ros2_graph.ignored >= 1           # the junk key, counted and left out
+    finally:
+        for token in tokens:
+            token.undeclare()
+    wait_for(lambda: subscribers() == [], 10, "the token gone")
+
+
+def test_a_ros_topic_as_a_devices_temperature_input(tmp_path, daemon_and_client):
+    """``temperature_key = "ros2:/ambient/temperature"``: the daemon reads the ROS topic from
+    its rmw_zenoh key, as a ROS node publishing sensor_msgs/Temperature puts it (no encoding,
+    the 33-byte attachment)."""
+    from bus import attachment
+
+    sonar = {**SONAR, "temperature_key": "ros2:/ambient/temperature"}
+    cfg = config(tmp_path, sonar, ros2_table={"domain_id": 5})
+    daemon, client = daemon_and_client(cfg)
+    key = ros2.data_key(5, "/ambient/temperature", messages.TEMPERATURE,
+                        JAZZY.hash_rihs01(messages.TEMPERATURE))
+    publisher = client.declare_publisher(key)
+    feed = daemon.temperatures["sonar_front"]
+    message = messages.TYPESTORE.types[messages.TEMPERATURE](
+        header=messages.header(1, "room"), temperature=31.5, variance=0.0)
+    payload = messages.serialize(message, messages.TEMPERATURE)
+    seq = 0
+
+    def sent_and_read():
+        nonlocal seq
+        seq += 1
+        publisher.put(payload, attachment=attachment.encode(seq, 1, bytes(16)))
+        return feed.samples > 0
+
+    wait_for(sent_and_read, 10, "the temperature from the ROS topic")
+    assert feed() == 31.5
+    publisher.undeclare()
+
+
+@pytest.mark.parametrize("spec", ["ros2:ambient", "ros2:/a-b", "ros2:/"])
+def test_a_bad_ros_topic_input_names_device_and_key(tmp_path, spec):
+    with pytest.raises(ConfigError) as caught:
+        config(tmp_path, {**SONAR, "temperature_key": spec})
+    assert (caught.value.device, caught.value.key) == ("sonar_front", "temperature_key")
+
+
+def test_ros_input_keys_and_types_of_keys():
+    assert ros2.input_key("ros2:/ambient/temperature", 3) == "3/ambient/temperature/*/*"
+    assert ros2.input_key("robot/**", 3) == "robot/**"
+    key = ros2.data_key(0, "/a/b", messages.RANGE, messages.type_hash(messages.RANGE))
+    assert ros2.msgtype_of_key(key) == messages.RANGE
+    assert messages.msgtype_of(zenoh.Encoding.ZENOH_BYTES, key) == messages.RANGE
+    assert ros2.msgtype_of_key("robot/maxbotix/sonar_front/range") is None
