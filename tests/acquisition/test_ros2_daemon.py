@@ -207,3 +207,48 @@ def test_ros_input_keys_and_types_of_keys():
     assert ros2.msgtype_of_key(key) == messages.RANGE
     assert messages.msgtype_of(zenoh.Encoding.ZENOH_BYTES, key) == messages.RANGE
     assert ros2.msgtype_of_key("robot/maxbotix/sonar_front/range") is None
+
+
+def _zenoh(mode, listen, connect, **extra):
+    import json
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    for key, value in extra.items():
+        conf.insert_json5(key.replace(".", "/"), json.dumps(value))
+    return zenoh.open(conf)
+
+
+def test_the_daemon_joins_a_ros_system_through_its_router(tmp_path, daemon_and_client):
+    """rmw_zenoh's topology (its DEFAULT_RMW_ZENOH_ROUTER_CONFIG / SESSION_CONFIG): a router
+    that brokers nothing between peers, and ROS processes as peers connected to it. The
+    daemon connects to the router (``[bus] connect``); a peer configured as rmw_zenoh
+    configures its sessions sees the graph and the data."""
+    router_port = free_port()
+    router = _zenoh("router", [f"tcp/127.0.0.1:{router_port}"], [],
+                    **{"routing.router.peers_failover_brokering": False})
+    peer = None
+    try:
+        data = {"bus": {"prefix": f"r{free_port()}", "listen": [f"tcp/127.0.0.1:{free_port()}"],
+                        "connect": [f"tcp/127.0.0.1:{router_port}"]},
+                "ros2": {"enabled": True}, "sim": {"link_dir": str(tmp_path / "links")},
+                "device": [SONAR]}
+        daemon, _ = daemon_and_client(parse(data, str(tmp_path / "robot.toml")))
+        peer = _zenoh("peer", ["tcp/127.0.0.1:0"], [f"tcp/127.0.0.1:{router_port}"],
+                      **{"scouting.gossip.enabled": True, "scouting.gossip.multihop": False})
+        wait_for(lambda: any(e.topic == "/sonar_front/range" for e in graph(peer, timeout=1.0)),
+                 15, "the topic's token at the ROS peer")
+        entity = next(e for e in graph(peer) if e.topic == "/sonar_front/range")
+        echo = TopicEcho(peer, 0, entity)
+        try:
+            got = echo.wait(3)
+        finally:
+            echo.close()
+        assert len(got) >= 3 and all(m.range > 0 for m, _ in got)
+    finally:
+        if peer is not None:
+            peer.close()
+        router.close()
