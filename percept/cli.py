@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from types import SimpleNamespace
 from typing import Any
 
 from acquisition.console import format_status, setup_logging
@@ -484,6 +485,13 @@ Run one processing worker as a Zenoh client of the daemon. SIGHUP re-reads the c
                         help="stop after S seconds (default: run until stopped)")
     _add_listen(worker)
     worker.set_defaults(func=cmd_worker)
+
+    from percept.commands import register_all  # record, play, view, list, hz, ...
+
+    register_all(sub, SimpleNamespace(command=_command, add_listen=_add_listen, load=_load,
+                                      install_signals=_install_signals,
+                                      CONFIG_HELP=CONFIG_HELP,
+                                      CONNECT_CONFIG_HELP=CONNECT_CONFIG_HELP))
     return parser
 
 
