@@ -233,8 +233,11 @@ def _summary(plain: dict[str, Any]) -> str:
     return " ".join(parts)
 
 
-def describe_sample(sample: Any) -> dict[str, Any]:
-    """A received sample as plain data: key, seq, stamps, type and the decoded message."""
+def describe_sample(sample: Any, gaps: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A received sample as plain data: key, seq, stamps, type and the decoded message.
+
+    With ``gaps`` (per key, a :class:`percept.commands.hz.SeqTracker`, filled as keys come),
+    ``gap``: the number of samples missing just before this one on its key (0: none)."""
     from bus import attachment, messages
 
     out: dict[str, Any] = {"key": str(sample.key_expr), "receive_ns": time.time_ns()}
@@ -244,6 +247,10 @@ def describe_sample(sample: Any) -> dict[str, Any]:
             out.update(seq=att.seq, time_ns=att.time_ns, source=att.gid.hex())
         except ValueError:
             out["attachment"] = "undecodable"
+    if gaps is not None and "seq" in out:
+        from percept.commands.hz import SeqTracker
+
+        out["gap"] = gaps.setdefault(out["key"], SeqTracker()).offer(out["seq"])
     msgtype = messages.msgtype_of(sample.encoding, out["key"])
     out["type"] = msgtype or str(sample.encoding)
     payload = sample.payload.to_bytes()
@@ -276,6 +283,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
     _install_signals(stop)
     samples: queue.Queue[Any] = queue.Queue(maxsize=10000)
     received = 0
+    gaps: dict[str, Any] = {}     # per key, its sequence numbers' tracker
     with open_session(config.bus, as_tool=True, wait_s=args.timeout, stop=stop) as session:
         dropped = [0]
 
@@ -295,7 +303,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
                     sample = samples.get(timeout=0.2)
                 except queue.Empty:
                     continue
-                info = describe_sample(sample)
+                info = describe_sample(sample, gaps)
                 received += 1
                 if args.json:
                     print(json.dumps(_json_safe(info)), flush=True)
@@ -307,7 +315,9 @@ def cmd_echo(args: argparse.Namespace) -> int:
                         stamp = f" t={header['stamp']['sec']}.{header['stamp']['nanosec']:09d}"
                     body = (_summary(info["message"]) if isinstance(info.get("message"), dict)
                             else info.get("error") or info.get("payload_hex", ""))
-                    print(f"{info['key']} #{info.get('seq', '?')}{stamp} {body}", flush=True)
+                    gap = f" GAP {info['gap']} missing" if info.get("gap") else ""
+                    print(f"{info['key']} #{info.get('seq', '?')}{gap}{stamp} {body}",
+                          flush=True)
         finally:
             subscriber.undeclare()
     if dropped[0]:
@@ -447,7 +457,8 @@ JSON lines on stdin, e.g. {"name": "sonar_front", "fault": "unplug"}.""")
 
     echo = _command(sub, "echo", "print decoded samples from the bus", """\
 Subscribe to a key expression on the daemon's bus and print each sample decoded, one line
-each.""")
+each. A gap in a key's sequence numbers (samples dropped on the way, or never received) is
+flagged on the next sample's line: 'GAP 3 missing' (--json: "gap": 3).""")
     echo.add_argument("keyexpr", help="Zenoh key expression, e.g. 'robot/**', or a ROS 2 "
                       "topic as ros2:/sonar_front/range (its rmw_zenoh key, any type)")
     echo.add_argument("--count", type=int, metavar="N",
