@@ -54,7 +54,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sims.video import exposure_kernel
+from sims.video import exposure_kernel, sensor_pack_kernel
 from sims.video.scene import ATLAS_ONE, Appearance, TextureAtlas, bake_atlas
 from sims.world import Pose2D, World
 
@@ -64,6 +64,7 @@ __all__ = [
     "SensorGeometry",
     "SensorTraits",
     "apply_traits",
+    "traits_to_yuyv",
     "atlas_for",
 ]
 
@@ -302,6 +303,50 @@ def apply_traits(image: np.ndarray, traits: SensorTraits, rng: np.random.Generat
         out[position[present], c[present]] = (levels[present, None] if out.ndim == 3
                                               else levels[present])
     return out
+
+
+def traits_to_yuyv(image: np.ndarray, traits: SensorTraits, rng: np.random.Generator,
+                   index: np.ndarray, first: int, stop: int,
+                   ycc: np.ndarray) -> np.ndarray | None:
+    """``fastpath.sites_to_yuyv(apply_traits(image, traits, rng), ..)`` for a whole colour
+    sensor ``image`` (rows, cols, 3) float32 in one compiled sweep
+    (:mod:`sims.video.sensor_pack_kernel`): the same traits drawn from ``rng`` in the same
+    order, the same codes; uint8 (rows, 2 * len(index)). ``index``, ``first``, ``stop``:
+    :func:`sims.video.fastpath.site_index_map`; ``ycc``: its (3, 4) code map. None where
+    the kernel cannot be compiled (the caller takes the two steps)."""
+    fused = sensor_pack_kernel.kernel()
+    if fused is None or image.ndim != 3 or len(index) % 2:
+        return None
+    rows, cols = image.shape[:2]
+    gain, where, levels = _fixed_pattern(traits.seed, traits.prnu, traits.defects, (rows, cols))
+    sigma = 0.0 if traits.snr_db is None else 10.0 ** (-traits.snr_db / 20.0)
+    table, start = _noise(rng, image.shape) if sigma else (_NO_NOISE, 0)
+    defect_rows, defect_cols, defect_levels = _defects_by_row(where, levels, cols)
+    out = np.empty((rows, 2 * len(index)), np.uint8)
+    fused(out, np.ascontiguousarray(image, dtype=np.float32),
+          _NO_GAIN if gain is None else gain, traits.smear, traits.smear_fraction, sigma,
+          table, start, defect_rows, defect_cols, defect_levels, index, first, stop, ycc)
+    return out
+
+
+@lru_cache(maxsize=16)
+def _defects_by_row_cached(where: bytes, levels: bytes, cols: int
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    flat = np.frombuffer(where, np.int64)
+    order = np.argsort(flat, kind="stable")
+    rows, columns = np.divmod(flat[order], cols)
+    values = np.frombuffer(levels, np.float32)[order].copy()
+    arrays = (np.ascontiguousarray(rows), np.ascontiguousarray(columns), values)
+    for array in arrays:
+        array.setflags(write=False)
+    return arrays
+
+
+def _defects_by_row(where: np.ndarray, levels: np.ndarray, cols: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A sensor's defects as (rows, columns, levels) sorted by row (cached per pattern)."""
+    return _defects_by_row_cached(np.asarray(where, np.int64).tobytes(),
+                                  np.asarray(levels, np.float32).tobytes(), cols)
 
 
 def wall_hits(world: World, atlas: TextureAtlas, pose: Pose2D, angles: np.ndarray

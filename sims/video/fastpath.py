@@ -122,6 +122,9 @@ def rgb_to_grey(rgb: np.ndarray) -> np.ndarray:
 
 _YCC_RO = _YCC.copy()
 _YCC_RO.setflags(write=False)
+YCC_CODES = _YCC_RO
+"""The (3, 4) affine map from linear R, G, B to the Y, Cb, Cr codes before rounding
+(read-only), for the compiled packers."""
 
 
 def sites_to_grey(sites: np.ndarray, standard: VideoStandard,

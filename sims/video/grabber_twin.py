@@ -33,7 +33,7 @@ from drivers.video import source as v
 from drivers.video.standards import PAL, scheme_for
 from sims.scenario import Mover, Scenario
 from sims.serial_twin import SimClock
-from sims.video import fastpath, mover_kernels
+from sims.video import fastpath, mover_kernels, sensor_pack_kernel
 from sims.video.camera import (
     CameraModel,
     Lens,
@@ -41,6 +41,7 @@ from sims.video.camera import (
     SensorTraits,
     apply_traits,
     atlas_for,
+    traits_to_yuyv,
 )
 from sims.video.column_render import ColumnRenderer, applies_to
 from sims.video.intruders import (
@@ -311,6 +312,10 @@ class CameraProducer:
         """The sensor image of one frame: each field's lines rendered at its own instant
         (PAL: the top field, even rows, first); float32 (lines, sites, 3) for a colour camera,
         (lines, sites) luma for a monochrome one (its traits apply to the one plane)."""
+        return apply_traits(self.ideal_sites(t_first, t_second), self.traits, self.rng)
+
+    def ideal_sites(self, t_first: float, t_second: float) -> np.ndarray:
+        """:meth:`sites` before the sensor's traits: what the light puts on the sites."""
         sensor = self.camera.sensor
         shape = (sensor.sites_v, sensor.sites_h)
         image = np.empty((*shape, 3) if self.spec.colour else shape, np.float32)
@@ -320,7 +325,7 @@ class CameraProducer:
         for rows, t in ((slice(0, None, 2), top_t), (slice(1, None, 2), bottom_t)):
             image[rows] = self._render(rows, t)
             self._paint(image[rows], rows, t)     # a strided view: painted in place
-        return apply_traits(image, self.traits, self.rng)
+        return image
 
     def warm_up(self) -> None:
         """Build the texture atlas and the per-site rays (about a second) and load the
@@ -330,6 +335,8 @@ class CameraProducer:
             self.sites(0.0, self.standard.field_s)
             if self.scenario is not None:
                 mover_kernels.kernel()
+            if self.spec.colour:
+                sensor_pack_kernel.kernel()
 
     # --- FrameProducer -----------------------------------------------------------------------
     @property
@@ -342,10 +349,28 @@ class CameraProducer:
     def fields(self, frame: int, t_first: float, t_second: float,
                fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray] | None:
         with self.lock:
+            if (self.spec.path != "analog" and self.spec.colour and self.signal_snr_db is None
+                    and fmt.fourcc in ("YUYV", "UYVY")):
+                packed = self._fast_colour(self.ideal_sites(t_first, t_second), fmt)
+                if packed is not None:
+                    return packed
             sites = self.sites(t_first, t_second)
             if self.spec.path == "analog":
                 return self._analog(sites, fmt)
             return self._fast(sites, fmt)
+
+    def _fast_colour(self, ideal: np.ndarray, fmt: v.CaptureFormat
+                     ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The fast path of a colour camera in one sweep from the ideal sites: the traits
+        and the YUYV packing fused (:func:`sims.video.camera.traits_to_yuyv`, the same codes
+        as :meth:`sites` then :meth:`_fast`); None where that cannot be compiled."""
+        index, first, stop = fastpath.site_index_map(ideal.shape[1], self.standard,
+                                                     self.scheme)
+        yuyv = traits_to_yuyv(ideal, self.traits, self.rng, index, first, stop,
+                              fastpath.YCC_CODES)
+        if yuyv is None:
+            return None
+        return self._order(_swap_uyvy(yuyv) if fmt.fourcc == "UYVY" else yuyv)
 
     def _fast(self, sites: np.ndarray, fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray]:
         colour = sites.ndim == 3 and fmt.fourcc != "GREY"
