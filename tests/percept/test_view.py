@@ -487,3 +487,30 @@ def test_topics_follow_the_ros2_mapping(tmp_path):
     assert stream_topic("robot/daemon/status", "robot", ros2) is None
     assert stream_topic("other/maxbotix/sonar_front/range", "robot", ros2) is None
     assert Stream("k", "/cam/image", messages.IMAGE).image
+
+
+def test_the_layout_names_only_topics_the_built_in_robot_serves():
+    """foxglove/percept_layout.json (Foxglove's layout export format: configById, layout)
+    shows topics ``percept view`` advertises for the built-in robot."""
+    from pathlib import Path
+
+    from percept import config as config_mod
+    from percept.foxglove_bridge import device_streams
+
+    path = Path(__file__).resolve().parents[2] / "foxglove" / "percept_layout.json"
+    layout = json.loads(path.read_text())
+    served = {s.topic for s in device_streams(config_mod.load_default())}
+    named = set()
+    for config in layout["configById"].values():
+        named |= set(config.get("topics", {}))
+        named |= {config.get("imageMode", {}).get(k) for k in ("imageTopic",
+                                                               "calibrationTopic")} - {None}
+        named |= {p["value"].split(".")[0] for p in config.get("paths", [])}
+        if "topicToRender" in config:
+            named.add(config["topicToRender"])
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(
+            node["second"])
+    assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+    assert "/lidar_front/scan" in named and named <= served
