@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from drivers.video import source as v  # noqa: E402
 from percept.config import load_default  # noqa: E402
 from sims.twins import build_world  # noqa: E402
-from sims.video import exposure_kernel, pack_kernel, sensor_pack_kernel  # noqa: E402
+from sims.video import exposure_kernel, pack_kernel  # noqa: E402
 from sims.video.grabber_twin import CameraProducer  # noqa: E402
 
 FRAMES = 125
@@ -44,11 +44,11 @@ class _Unpatched:
     """The numpy traits and packing for the reference (the compiled passes switched off)."""
 
     def __enter__(self) -> None:
-        self.saved = exposure_kernel.kernel, pack_kernel.kernel, sensor_pack_kernel.kernel
-        exposure_kernel.kernel = pack_kernel.kernel = sensor_pack_kernel.kernel = lambda: None
+        self.saved = exposure_kernel.kernel, pack_kernel.kernel, pack_kernel.sensor_kernel
+        exposure_kernel.kernel = pack_kernel.kernel = pack_kernel.sensor_kernel = lambda: None
 
     def __exit__(self, *exc: object) -> None:
-        exposure_kernel.kernel, pack_kernel.kernel, sensor_pack_kernel.kernel = self.saved
+        exposure_kernel.kernel, pack_kernel.kernel, pack_kernel.sensor_kernel = self.saved
 
 
 def camera_specs() -> dict[str, tuple[object, str]]:

@@ -54,7 +54,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sims.video import exposure_kernel, sensor_pack_kernel
+from sims.video import exposure_kernel, pack_kernel
 from sims.video.scene import ATLAS_ONE, Appearance, TextureAtlas, bake_atlas
 from sims.world import Pose2D, World
 
@@ -310,11 +310,11 @@ def traits_to_yuyv(image: np.ndarray, traits: SensorTraits, rng: np.random.Gener
                    ycc: np.ndarray) -> np.ndarray | None:
     """``fastpath.sites_to_yuyv(apply_traits(image, traits, rng), ..)`` for a whole colour
     sensor ``image`` (rows, cols, 3) float32 in one compiled sweep
-    (:mod:`sims.video.sensor_pack_kernel`): the same traits drawn from ``rng`` in the same
-    order, the same codes; uint8 (rows, 2 * len(index)). ``index``, ``first``, ``stop``:
+    (:func:`sims.video.pack_kernel.sensor_kernel`): the same traits drawn from ``rng`` in the
+    same order, the same codes; uint8 (rows, 2 * len(index)). ``index``, ``first``, ``stop``:
     :func:`sims.video.fastpath.site_index_map`; ``ycc``: its (3, 4) code map. None where
     the kernel cannot be compiled (the caller takes the two steps)."""
-    fused = sensor_pack_kernel.kernel()
+    fused = pack_kernel.sensor_kernel()
     if fused is None or image.ndim != 3 or len(index) % 2:
         return None
     rows, cols = image.shape[:2]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 log = logging.getLogger("percept.sims.video")
@@ -19,12 +19,15 @@ __all__ = ["lazy_kernel"]
 
 
 def lazy_kernel(function: Callable[..., Any], signature: str | Callable[[Any], Any], what: str,
-                fastmath: bool = False) -> Callable[[], Callable[..., Any] | None]:
+                fastmath: bool = False, helpers: Sequence[Callable[..., Any]] = ()
+                ) -> Callable[[], Callable[..., Any] | None]:
     """A getter of ``function`` compiled for ``signature`` (nogil, no bounds checks, numpy's
     error model; ``fastmath`` only where the result need not match numpy's bit for bit);
     ``what`` names it in the warning logged if it cannot be compiled. ``signature``: numba's
     signature string, or a function of the ``numba`` module returning the signature (for
-    types a string cannot name, such as read-only arrays)."""
+    types a string cannot name, such as read-only arrays). ``helpers``: plain functions
+    ``function`` calls by name, compiled alongside (with the same options) and bound in its
+    module's namespace under their own names, so kernels can share an inner routine."""
     lock = threading.Lock()
     compiled: list[Callable[..., Any] | None] = []
 
@@ -36,6 +39,8 @@ def lazy_kernel(function: Callable[..., Any], signature: str | Callable[[Any], A
         sig = signature if isinstance(signature, str) else signature(numba)
         options = {"nogil": True, "boundscheck": False, "error_model": "numpy",
                    "fastmath": fastmath}
+        for helper in helpers:          # jitted, in the namespace the kernel resolves from
+            function.__globals__[helper.__name__] = numba.njit(**options)(helper)
         try:
             try:
                 return numba.njit(sig, cache=True, **options)(function)

@@ -33,7 +33,7 @@ from drivers.video import source as v
 from drivers.video.standards import PAL, scheme_for
 from sims.scenario import Mover, Scenario
 from sims.serial_twin import SimClock
-from sims.video import fastpath, mover_kernels, sensor_pack_kernel
+from sims.video import fastpath, mover_kernels, pack_kernel
 from sims.video.camera import (
     CameraModel,
     Lens,
@@ -336,7 +336,7 @@ class CameraProducer:
             if self.scenario is not None:
                 mover_kernels.kernel()
             if self.spec.colour:
-                sensor_pack_kernel.kernel()
+                pack_kernel.sensor_kernel()
 
     # --- FrameProducer -----------------------------------------------------------------------
     @property

@@ -7,6 +7,20 @@ Per pixel pair (samples 2k and 2k + 1, each the site ``index[k]`` holds then, bl
 ``first <= k < stop``): Y of each from the BT.601 weights, Cb and Cr of the pair's mean colour,
 as :func:`sims.video.fastpath.rgb_to_yuyv` computes them (studio range, rounded to nearest,
 ties to even, saturated to 0..255).
+
+:func:`sensor_kernel`: a colour camera's sensor and grabber in one sweep, the CCD's traits
+(:mod:`sims.video.exposure_kernel`) and this packing a sensor row at a time, so the exposed
+image is never stored: each row is exposed into a row buffer (which stays in the cache), its
+defective sites set, and the row sampled and packed at once. Half the memory traffic of the
+two passes (the exposed float32 image, 5.3 MB a PAL frame, written and read back), the same
+codes bit for bit (no fastmath: the rounding must match numpy's): a colour frame of the
+built-in robot's left camera in about 0.62 of the two steps' CPU (11.0 against 17.8 ms, and
+18.3 against 29.7 ms with the machine slower, one run each). Order per row (bottom row
+first, for the smear's running sums): PRNU gain, saturation with the column smear, read
+noise (``noise[start + k]`` for the k-th value of the image in C order), the row's defects
+(sites set to their level on every channel), then the pairs by :func:`pack_row`, as
+:func:`kernel` packs them. Both kernels live in this file because numba's cache follows a
+kernel's own source file: a change to the routine they share renews both.
 """
 
 from __future__ import annotations
@@ -15,36 +29,43 @@ import numpy as np
 
 from sims.video.compiled import lazy_kernel
 
-__all__ = ["kernel"]
+__all__ = ["kernel", "pack_row", "sensor_kernel"]
+
+
+def pack_row(out_row, line, index, first, stop, ycc, codes):  # pragma: no cover - compiled
+    """One line: ``out_row`` (2 * width,) uint8 YUYV from ``line`` (sites_h * 3,) float32
+    linear R, G, B of each site in turn; ``codes``: a (4,) float32 scratch. Compiled into the
+    kernels that call it (:func:`sims.video.compiled.lazy_kernel` ``helpers``)."""
+    width = index.shape[0]
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    for k in range(0, width - 1, 2):
+        r0 = g0 = b0 = r1 = g1 = b1 = zero
+        if first <= k < stop:
+            q = index[k] * 3
+            r0, g0, b0 = line[q], line[q + 1], line[q + 2]
+        if first <= k + 1 < stop:
+            q = index[k + 1] * 3
+            r1, g1, b1 = line[q], line[q + 1], line[q + 2]
+        mr = half * (r0 + r1)
+        mg = half * (g0 + g1)
+        mb = half * (b0 + b1)
+        codes[0] = ycc[0, 0] * r0 + ycc[0, 1] * g0 + ycc[0, 2] * b0 + ycc[0, 3]
+        codes[1] = ycc[1, 0] * mr + ycc[1, 1] * mg + ycc[1, 2] * mb + ycc[1, 3]
+        codes[2] = ycc[0, 0] * r1 + ycc[0, 1] * g1 + ycc[0, 2] * b1 + ycc[0, 3]
+        codes[3] = ycc[2, 0] * mr + ycc[2, 1] * mg + ycc[2, 2] * mb + ycc[2, 3]
+        for q in range(4):
+            v = np.rint(codes[q])
+            out_row[2 * k + q] = 0 if v < 0.0 else (255 if v > 255.0 else np.uint8(v))
 
 
 def _sample_yuyv(out, sites, index, first, stop, ycc):  # pragma: no cover - compiled
     """``out`` (rows, 2 * width) uint8 YUYV from ``sites`` (rows, sites_h, 3) float32 linear
     RGB; ``index`` (width,) int64: the site of each sample; ``ycc`` (3, 4) float32: the rows
     Y, Cb, Cr of the affine map from R, G, B to codes."""
-    rows = sites.shape[0]
-    width = index.shape[0]
-    half = np.float32(0.5)
     codes = np.empty(4, np.float32)
-    for r in range(rows):
-        for k in range(0, width - 1, 2):
-            r0 = g0 = b0 = r1 = g1 = b1 = np.float32(0.0)
-            if first <= k < stop:
-                s = index[k]
-                r0, g0, b0 = sites[r, s, 0], sites[r, s, 1], sites[r, s, 2]
-            if first <= k + 1 < stop:
-                s = index[k + 1]
-                r1, g1, b1 = sites[r, s, 0], sites[r, s, 1], sites[r, s, 2]
-            mr = half * (r0 + r1)
-            mg = half * (g0 + g1)
-            mb = half * (b0 + b1)
-            codes[0] = ycc[0, 0] * r0 + ycc[0, 1] * g0 + ycc[0, 2] * b0 + ycc[0, 3]
-            codes[1] = ycc[1, 0] * mr + ycc[1, 1] * mg + ycc[1, 2] * mb + ycc[1, 3]
-            codes[2] = ycc[0, 0] * r1 + ycc[0, 1] * g1 + ycc[0, 2] * b1 + ycc[0, 3]
-            codes[3] = ycc[2, 0] * mr + ycc[2, 1] * mg + ycc[2, 2] * mb + ycc[2, 3]
-            for q in range(4):
-                v = np.rint(codes[q])
-                out[r, 2 * k + q] = 0 if v < 0.0 else (255 if v > 255.0 else np.uint8(v))
+    for r in range(sites.shape[0]):
+        pack_row(out[r], sites[r].reshape(-1), index, first, stop, ycc, codes)
 
 
 def _signature(numba):  # noqa: ANN001, ANN202 - numba's types
@@ -54,4 +75,61 @@ def _signature(numba):  # noqa: ANN001, ANN202 - numba's types
                   t.Array(t.float32, 2, "C", readonly=True))
 
 
-kernel = lazy_kernel(_sample_yuyv, _signature, "the fast path's YUYV packing")
+kernel = lazy_kernel(_sample_yuyv, _signature, "the fast path's YUYV packing",
+                     helpers=(pack_row,))
+
+
+def _expose_yuyv(out, image, gain, smear, fraction, sigma, noise, start, defect_rows,
+                 defect_cols, defect_levels, index, first, stop,
+                 ycc):  # pragma: no cover - compiled
+    """``out`` (rows, 2 * width) uint8 YUYV from ``image`` (rows, cols, 3) float32 linear
+    RGB. ``gain`` (rows, cols): PRNU (0 x 0: none); ``defect_*``: sites sorted by row;
+    ``index`` (width,): the site of each sample; ``ycc`` (3, 4): Y, Cb, Cr rows."""
+    rows, cols, channels = image.shape
+    line_width = cols * channels
+    prnu = gain.shape[0] > 0
+    below = np.zeros(line_width, np.float32)
+    exposed = np.empty(line_width, np.float32)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    f = np.float32(fraction)
+    s = np.float32(sigma)
+    codes = np.empty(4, np.float32)
+    defect = defect_rows.shape[0] - 1          # walked from the last row up
+    for r in range(rows - 1, -1, -1):
+        line = image[r]
+        base = start + r * line_width
+        for c in range(cols):
+            g = gain[r, c] if prnu else one
+            for ch in range(channels):
+                k = c * channels + ch
+                value = line[c, ch] * g
+                if smear:
+                    excess = max(value - one, zero)
+                    value = min(value, one) + f * below[k]
+                    below[k] += excess
+                if sigma > 0.0:
+                    value += s * noise[base + k]
+                exposed[k] = value
+        while defect >= 0 and defect_rows[defect] > r:
+            defect -= 1
+        while defect >= 0 and defect_rows[defect] == r:
+            c = defect_cols[defect]
+            for ch in range(channels):
+                exposed[c * channels + ch] = defect_levels[defect]
+            defect -= 1
+        pack_row(out[r], exposed, index, first, stop, ycc, codes)
+
+
+def _sensor_signature(numba):  # noqa: ANN001, ANN202 - numba's types
+    t = numba.types
+    fixed2 = t.Array(t.float32, 2, "C", readonly=True)
+    table = t.Array(t.float32, 1, "C", readonly=True)
+    ints = t.Array(t.int64, 1, "C", readonly=True)
+    return t.void(t.Array(t.uint8, 2, "C"), t.Array(t.float32, 3, "C"), fixed2, t.boolean,
+                  t.float64, t.float64, table, t.int64, ints, ints, table, ints, t.int64,
+                  t.int64, fixed2)
+
+
+sensor_kernel = lazy_kernel(_expose_yuyv, _sensor_signature,
+                            "the colour sensor's traits and YUYV packing", helpers=(pack_row,))
