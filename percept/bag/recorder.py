@@ -123,7 +123,7 @@ class Recorder:
         self.messages = 0
         self.bytes = 0
         self.dropped = 0
-        self.lost = 0                      # written, then lost to a failed write
+        self.lost = 0                      # handed to the writer, lost to a failed write
         self.bags: list[Path] = []
         self.error: str | None = None
         self.started_ns = 0
@@ -255,18 +255,18 @@ class Recorder:
         if att is not None:
             seq = att.seq
             self._count_gap(stream, seq)
+        bag.messages += 1                 # counted when handed over; lost ones in .lost
+        stream.messages += 1
+        stream.bag_messages += 1
+        stream.bytes += len(payload)
+        self.messages += 1
+        self.bytes += len(payload)
         try:
             bag.writer.write_message(connection, att.time_ns if att else received_ns,
                                      received_ns, seq, payload)
         except DiskFull:
             self.lost += bag.writer.lost()
             raise
-        bag.messages += 1
-        stream.messages += 1
-        stream.bag_messages += 1
-        stream.bytes += len(payload)
-        self.messages += 1
-        self.bytes += len(payload)
 
     def _count_gap(self, stream: StreamStats, seq: int) -> None:
         last = stream.last_seq
