@@ -347,6 +347,7 @@ def test_ctrl_c_leaves_a_readable_bag_and_play_from_the_command_line(tmp_path):
                 break
         recorder.send_signal(signal.SIGINT)
         rest = recorder.stderr.read()
+        recorder.stderr.close()
         assert recorder.wait(timeout=30) == 0, rest
         assert "recorded" in rest and "recorder drops 0" in rest
     finally:
