@@ -17,6 +17,7 @@ from bench import (  # noqa: E402
     flow,
     latency,
     processing,
+    record,
     robot,
     sick,
     stereo,
@@ -36,6 +37,7 @@ def main() -> None:
                          ("camera twin painting movers", camera_movers),
                          ("camera twin rendering", camera_render),
                          ("timing figures the tests no longer assert", timing_figures),
+                         ("percept record", record),
                          ("the whole robot", robot)):
         print(f"== {name} ==", flush=True)
         module.main()
