@@ -1,17 +1,20 @@
 """Static checks for the systemd units and the udev rules in ``systemd/``.
 
-* ``systemd-analyze verify`` on both units (the template as an instance). ``verify``
+* ``systemd-analyze verify`` on the three units (the worker template as an instance). ``verify``
   exits 0 on mere warnings such as an unknown key, so the test looks at what it prints,
   not only at its exit status.
 * ``udevadm verify`` on the rules file where that exists (systemd >= 253), plus a
   plain-Python syntax check that always runs.
-* Plain-Python checks that the units keep the keys the daemon relies on.
+* Plain-Python checks that the units keep the keys the daemon relies on, and that the
+  recorder unit keeps the workers' hardening and runs a command line ``percept record``
+  accepts.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -23,11 +26,12 @@ SYSTEMD_DIR = Path(__file__).resolve().parents[1] / "systemd"
 DAEMON_UNIT = "percept.service"
 WORKER_TEMPLATE = "percept-worker@.service"
 WORKER_INSTANCE = "percept-worker@sonar_map.service"
+RECORD_UNIT = "percept-record.service"
 UDEV_RULES = "60-percept-serial.rules"
 INSTALLED_BINARY = "/opt/percept/bin/percept"
 
 # Words that identify a line of verify output as being about our units.
-OUR_MARKERS = ("percept.service", "percept-worker@")
+OUR_MARKERS = ("percept.service", "percept-worker@", "percept-record")
 # Lines about units shipped by the host (systemd-analyze also loads their dependencies).
 HOST_UNIT_DIRS = (
     "/lib/systemd/",
@@ -57,9 +61,9 @@ def _stand_in_executable() -> str:
 
 
 def _copy_units(dest: Path, *, edit=None) -> Path:
-    """Copy both units into ``dest`` with ExecStart pointing at a real executable."""
+    """Copy the units into ``dest`` with ExecStart pointing at a real executable."""
     exe = _stand_in_executable()
-    for name in (DAEMON_UNIT, WORKER_TEMPLATE):
+    for name in (DAEMON_UNIT, WORKER_TEMPLATE, RECORD_UNIT):
         text = (SYSTEMD_DIR / name).read_text(encoding="utf-8")
         assert INSTALLED_BINARY in text, f"{name}: ExecStart no longer uses {INSTALLED_BINARY}"
         text = text.replace(INSTALLED_BINARY, exe)
@@ -87,6 +91,7 @@ def _verify(unit_dir: Path) -> subprocess.CompletedProcess[str]:
             "--man=no",
             str(unit_dir / DAEMON_UNIT),
             str(unit_dir / WORKER_INSTANCE),
+            str(unit_dir / RECORD_UNIT),
         ],
         capture_output=True,
         text=True,
@@ -139,6 +144,19 @@ def test_systemd_analyze_verify_catches_a_typo(tmp_path: Path) -> None:
     unit_dir = _copy_units(tmp_path, edit=typo)
     complaints = _complaints(_verify(unit_dir), unit_dir)
     assert any("WatchdgSec" in line for line in complaints), complaints
+
+
+def test_systemd_analyze_verify_catches_a_typo_in_the_recorder(tmp_path: Path) -> None:
+    """The same for the recorder unit: verify does look at it."""
+
+    def typo(name: str, text: str) -> str:
+        if name != RECORD_UNIT:
+            return text
+        return text.replace("\nTimeoutStopSec=", "\nTimeoutStpSec=", 1)
+
+    unit_dir = _copy_units(tmp_path, edit=typo)
+    complaints = _complaints(_verify(unit_dir), unit_dir)
+    assert any("TimeoutStpSec" in line for line in complaints), complaints
 
 
 # ------------------------------------------------------------------------------- udev
@@ -301,3 +319,80 @@ def test_worker_unit_keys() -> None:
         assert "percept.service" not in " ".join(unit["Unit"].get(key, [])), key
     # The daemon's RuntimeDirectory= would be removed whenever a worker stops.
     assert svc.get("RuntimeDirectory") != ["percept"]
+
+
+# The workers' sandbox: the recorder, a bus client touching no hardware, keeps all of it.
+SANDBOX_KEYS = (
+    "DynamicUser", "ConfigurationDirectory", "UMask", "DevicePolicy", "RestrictAddressFamilies",
+    "ProtectHome", "PrivateTmp", "NoNewPrivileges", "CapabilityBoundingSet", "AmbientCapabilities",
+    "ProtectKernelTunables", "ProtectKernelModules", "ProtectKernelLogs", "ProtectControlGroups",
+    "ProtectClock", "ProtectHostname", "ProtectProc", "RestrictNamespaces", "LockPersonality",
+    "RestrictRealtime", "SystemCallArchitectures",
+)  # fmt: skip
+
+
+def test_recorder_unit_keys() -> None:
+    unit = _parse_unit(RECORD_UNIT)
+    worker = _parse_unit(WORKER_TEMPLATE)
+    svc = unit["Service"]
+    for key in SANDBOX_KEYS:
+        assert svc.get(key) == worker["Service"].get(key), key
+    assert "DeviceAllow" not in svc, "the recorder touches no hardware"
+    assert "SupplementaryGroups" not in svc, "the recorder needs no device groups"
+    assert not _is_true(_last(unit, "Service", "PrivateDevices"))
+    assert not _is_true(_last(unit, "Service", "PrivateNetwork"))
+    assert "MemoryDenyWriteExecute" not in svc
+    assert "PYTHONUNBUFFERED=1" in svc.get("Environment", [])
+    # The daemon's dynamic user, so that both may own /var/lib/percept (a user of its own
+    # would have systemd chown the daemon's StateDirectory at every start).
+    assert _last(unit, "Service", "User") == "percept"
+    assert svc["StateDirectory"] == ["percept"]
+    # The daemon's RuntimeDirectory= would be removed whenever the recorder stops.
+    assert svc.get("RuntimeDirectory") != ["percept"]
+    # percept record sends no READY=1 / WATCHDOG=1: Type=notify would time out
+    assert _last(unit, "Service", "Type") == "exec"
+    assert "WatchdogSec" not in svc
+    assert _last(unit, "Service", "Restart") == "on-failure"
+    # exit 1 (e.g. --min-free reached) would restart into an empty bag every RestartSec
+    assert {"1", "2"} <= set(" ".join(svc.get("RestartPreventExitStatus", [])).split())
+    # Records the daemon: needs it, starts after it, stops and restarts with it.
+    for key in ("Requires", "After", "PartOf"):
+        assert "percept.service" in " ".join(unit["Unit"].get(key, [])).split(), key
+    assert _last(unit, "Install", "WantedBy") == "percept.service"
+
+
+def _record_argv(tmp_path: Path) -> list[str]:
+    """The arguments the recorder unit's ExecStart passes to ``percept record``, found by
+    running its shell command with a stand-in that prints its arguments."""
+    (exec_start,) = _parse_unit(RECORD_UNIT)["Service"]["ExecStart"]
+    assert INSTALLED_BINARY in exec_start
+    stand_in = tmp_path / "percept"
+    stand_in.write_text("#!/bin/sh\nprintf '%s\\n' \"$@\"\n", encoding="utf-8")
+    stand_in.chmod(0o755)
+    # A lone % is a specifier systemd resolves (%Y: the unit's directory, %H: the host name,
+    # ...) and a lone $NAME a variable it substitutes: the shell must get %% and $$ as % and $.
+    assert "%" not in exec_start.replace("%%", ""), exec_start
+    assert "$" not in exec_start.replace("$$", ""), exec_start
+    # systemd's escapes, then its (here: shell-like) quoting
+    command = exec_start.replace(INSTALLED_BINARY, str(stand_in))
+    argv = shlex.split(command.replace("%%", "%").replace("$$", "$"))
+    assert argv[:2] == ["/bin/sh", "-c"] and len(argv) == 3, argv
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=30, check=True)
+    return result.stdout.splitlines()
+
+
+def test_recorder_command_line(tmp_path: Path) -> None:
+    from percept.cli import build_parser
+
+    argv = _record_argv(tmp_path)
+    assert argv[0] == "record", argv
+    args = build_parser().parse_args(argv)
+    # a new directory per start, named after the start time (UTC)
+    assert re.fullmatch(r"/var/lib/percept/recordings/\d{8}T\d{6}Z", args.outdir), args.outdir
+    assert args.keyexprs == []  # the whole bus: <prefix>/**
+    assert args.config == "/etc/percept/percept.toml"
+    # split, so no bag grows without bound; stop before the disk is full
+    assert args.max_bytes is not None and 0 < args.max_bytes <= 4_000_000_000
+    assert args.max_duration is not None and 0 < args.max_duration <= 3600
+    assert args.min_free >= 1024
+    assert args.duration is None  # until stopped

@@ -1,0 +1,268 @@
+"""The sonar map worker, unchanged, on a replay of a recording of four sonar twins and the
+ground-truth pose: the map it builds against the map it built live.
+
+The worker is deterministic given the same inputs in the same order: each step depends
+only on the messages (the pose is the latest ``Odometry`` handled, not interpolated; the
+median windows, the cross-talk filter and the publish period run on the attachments'
+acquisition times, never on a clock), and the same float32 arithmetic in the same order
+gives the same bits. The test checks this exactly: each worker's own sequence of handled
+inputs, fed again to a fresh worker off the bus, rebuilds its grid bit for bit.
+
+But the order is not the same live and on a replay, and the grids are not compared
+exactly: the worker has two Zenoh subscribers (the sonars' ``*/*/range`` and the pose key),
+and zenoh-python runs each Python callback on a thread of its own (``Callback(indirect=True)``,
+its default). Each stream keeps its order, but whether a reading that arrives close to a pose
+update is queued before or after it depends on how those two threads are scheduled, live as
+on the replay (the player does republish in the recorded receive order). A reading then takes
+the pose before or after (~2 cm at 0.4 m/s and 20 Hz). (The odometry worker has one
+subscriber, hence byte-identical replays: tests/percept/test_bag_worker_replay.py.)
+
+The tightest honest bound follows from that. Both workers must have handled the same
+sonar readings in the same order, and the same poses in the same order (only how the two
+streams interleave may differ), and must reach the same verdict for every reading. A reading
+mapped from the same pose in both runs changes the same cells by the same amounts. So:
+
+* cells that no reading touched from a different pose (in either run) are bit-identical;
+* a cell that k such readings touched differs by at most k * (logit(p_occupied) -
+  logit(p_free)): one reading changes a cell's log-odds by something in [logit(p_free),
+  logit(p_occupied)] and clamping to +-10 never makes a difference larger (a little extra
+  room for float32 rounding);
+* the maps are published at the same stamps (the publish period runs on the readings'
+  stamps), and when no reading took a different pose the grids and every published map are
+  identical, byte for byte.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+from acquisition.config import parse as parse_daemon
+from bus import messages
+from bus.session import open_session
+from drivers.pose import Pose2D
+from percept.bag.player import Player
+from percept.bag.recorder import Recorder
+from percept.config import parse
+from percept.robot import robot_daemon
+from processing.runner import find_worker
+from processing.sonar_map import SonarModel
+from processing.workers.sonar_map import SonarMapWorker
+from tests.conftest import free_port, wait_for
+
+# front and front_left face 30 degrees apart: within the worker's cross-talk angle, so the
+# (stamp-driven) cross-talk filter is exercised too
+SONARS = [("front", [0.2, 0.0, 0.0]), ("front_left", [0.18, 0.08, 30.0]),
+          ("left", [0.0, 0.15, 90.0]), ("right", [0.0, -0.15, -90.0])]
+DEVICES = [{"name": n, "kind": "maxbotix", "model": "HRLV", "twin": True, "mount": m}
+           for n, m in SONARS]
+# a queue no burst of the replay (rate 4) can overflow: the worker must see every input
+MAP = {"name": "map", "kind": "sonar_map", "width_m": 8.0, "height_m": 6.0,
+       "origin_x": -1.0, "origin_y": -1.0, "publish_period_s": 0.5, "queue": 100_000}
+RECORD_S = 6.0          # of acquisition time (the ground truth's stamps)
+# the most one reading can change a cell's log-odds by, between two poses
+ONE_READING = (math.log(SonarModel.p_occupied / (1 - SonarModel.p_occupied))
+               - math.log(SonarModel.p_free / (1 - SonarModel.p_free)))
+
+
+def _status_answered(session, key):
+    return any(r.ok is not None for r in session.get(key, timeout=1.0))
+
+
+def _observed(worker):
+    """Keeps, on ``worker.seen``, every input the worker handles, in its order (the worker's
+    loop calls ``self.handle``; the instance attribute wraps the method unchanged)."""
+    worker.seen = []
+    handle = worker.handle
+
+    def observed(key, msgtype, message, stamp_ns):
+        worker.seen.append((key, msgtype, message, stamp_ns))
+        handle(key, msgtype, message, stamp_ns)
+
+    worker.handle = observed
+    return worker
+
+
+def _map_run(session, config):
+    """A sonar map worker on ``session``; returns (worker, stop, thread) once it subscribed
+    (its status queryable, declared after its subscribers, answers)."""
+    worker = _observed(SonarMapWorker(config, find_worker(config.workers, "map")))
+    stop = threading.Event()
+    thread = threading.Thread(target=worker.run, args=(stop, None, session))
+    thread.start()
+    wait_for(lambda: _status_answered(session, f"{config.bus.prefix}/processing/map/status"),
+             20, "the worker to subscribe")
+    return worker, stop, thread
+
+
+def _settled(worker):
+    c = worker.counters
+    return c["received"] == c["processed"] + c["undecodable"] + c["errors"]
+
+
+class _PoseSpan:
+    """Seconds of acquisition time between the first pose ``worker`` took and its latest."""
+
+    def __init__(self, worker):
+        self.worker, self.first_ns = worker, 0
+
+    def __call__(self):
+        stamp = self.worker.pose.stamp_ns
+        self.first_ns = self.first_ns or stamp
+        return (stamp - self.first_ns) / 1e9
+
+
+def _maps(path):
+    """(log time, CDR bytes) of every map the bag at ``path`` holds, in file order."""
+    from mcap.reader import make_reader
+
+    with open(next(path.glob("*.mcap")), "rb") as handle:
+        return [(m.log_time, m.data) for _, c, m in make_reader(handle).iter_messages(
+            log_time_order=False) if c.topic == "/processing/map/map"]
+
+
+def _offline(config, seen):
+    """A fresh worker, off the bus, fed ``seen`` in order: (its grid, per reading the pose
+    it was mapped from and its verdict, both None before the first pose)."""
+    worker = SonarMapWorker(config, find_worker(config.workers, "map"))
+    worker.publish = lambda *args: None
+    verdicts = []
+    worker.tally = verdicts.append
+    poses, outcomes = {}, {}
+    for key, msgtype, message, stamp_ns in seen:
+        before = len(verdicts)
+        if msgtype == messages.RANGE:
+            poses[key, stamp_ns] = worker.pose.pose
+        worker.handle(key, msgtype, message, stamp_ns)
+        if msgtype == messages.RANGE:
+            outcomes[key, stamp_ns] = verdicts[-1] if len(verdicts) > before else None
+    return worker.grid.logodds, poses, outcomes
+
+
+def _touched(config, reading, pose):
+    """Cells one reading ``(key, msgtype, message, stamp)`` changes from robot ``pose``."""
+    key, _, message, _ = reading
+    scratch = SonarMapWorker(config, find_worker(config.workers, "map")).grid
+    if pose is not None:
+        model = SonarModel.from_range_message(message.field_of_view, message.min_range,
+                                              message.max_range, message.variance)
+        mount = Pose2D.from_degrees(*config.device(key.split("/")[-2]).mount)
+        scratch.update(pose.compose(mount), float(message.range), model)
+    return scratch.logodds != 0
+
+
+def test_sonar_map_on_a_replay_matches_the_live_map(tmp_path):
+    prefix = f"s{free_port()}"
+    pose_key = f"{prefix}/sim/ground_truth/odom"
+    range_keys = f"{prefix}/*/*/range"
+    map_key = f"{prefix}/processing/map/map"
+    hub_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = parse({"bus": {"prefix": prefix, "listen": [hub_endpoint]},
+                    "device": DEVICES, "worker": [MAP]}, "inline")
+    # the worker and the recorder share one session, subscribed before the daemon starts:
+    # both get every range and pose, from the first
+    hub = open_session(config.bus)
+    worker, stop, thread = _map_run(hub, config)
+    recorder = Recorder(hub, tmp_path / "live", [f"{prefix}/**"], prefix)
+    recorder.start()
+    daemon = robot_daemon(parse_daemon({
+        "bus": {"prefix": prefix, "listen": [f"tcp/127.0.0.1:{free_port()}"],
+                "connect": [hub_endpoint]},
+        "sim": {"link_dir": str(tmp_path / "links"), "speed_m_s": 0.4},
+        "device": DEVICES}, str(tmp_path / "inline.toml")))
+    daemon.start()
+    span = _PoseSpan(worker)
+    try:
+        wait_for(lambda: span() >= RECORD_S and worker.verdicts.get("mapped", 0) >= 50, 60,
+                 f"{RECORD_S} s of ground truth and 50 mapped readings")
+    finally:
+        daemon.shutdown()
+        wait_for(lambda: _settled(worker), 10, "the worker to finish its inputs")
+        stop.set()
+        thread.join(timeout=10)
+        recorder.stop()
+        hub.close()
+    assert recorder.dropped == 0 and worker.counters["dropped"] == 0
+    inputs = {k: s.messages for k, s in recorder.streams.items()
+              if k == pose_key or k.endswith("/range")}
+    assert len(inputs) == len(SONARS) + 1, sorted(recorder.streams)
+    # the recording holds what the worker handled
+    assert worker.counters["received"] == len(worker.seen) == sum(inputs.values())
+    live_maps = _maps(tmp_path / "live")
+    assert len(live_maps) >= 5
+
+    # the replay: play stands in for the daemon, the same worker config connects to it
+    player_bus = parse({"bus": {"prefix": prefix, "listen": [f"tcp/127.0.0.1:{free_port()}"]},
+                        "device": DEVICES, "worker": [MAP]}, "inline")
+    session = open_session(player_bus.bus)
+    client = open_session(player_bus.bus, as_tool=True, wait_s=20)
+    replay = Recorder(client, tmp_path / "replay", [map_key], prefix)
+    replay.start()
+    worker2, stop2, thread2 = _map_run(client, player_bus)
+    player = None
+    try:
+        player = Player(session, tmp_path / "live", rate=4.0, prefix=prefix,
+                        keyexprs=[range_keys, pose_key])
+        assert player.keys == sorted(inputs)
+        # every key played reaches the worker (Player.matched() is true for any one)
+        wait_for(lambda: all(s.publisher.matching_status.matching
+                             for s in player._publishers.values()), 10,
+                 "the worker to match every sonar and the pose")
+        played = player.run()
+        wait_for(lambda: worker2.counters["received"] >= played.messages
+                 and _settled(worker2)
+                 and replay.streams.get(map_key) is not None
+                 and replay.streams[map_key].messages >= len(live_maps), 30,
+                 "the replayed map")
+    finally:
+        if player is not None:
+            player.close()
+        stop2.set()
+        thread2.join(timeout=10)
+        replay.stop()
+        client.close()
+        session.close()
+    assert played.messages == sum(inputs.values())
+    assert worker2.counters["received"] == len(worker2.seen) == len(worker.seen)
+    assert worker2.counters["dropped"] == 0 and worker2.counters["errors"] == 0
+
+    # a map worth comparing: readings mapped, free floor and echoes in it
+    assert worker.verdicts.get("mapped", 0) >= 50, worker.verdicts
+    assert int(worker.grid.observed().sum()) > 200
+    assert (worker.grid.logodds > 0).any() and (worker.grid.logodds < 0).any()
+
+    # the same inputs: the readings in one order, the poses in one order
+    def stream(seen, pose):
+        return [(k, s, m.range if t == messages.RANGE else m.pose.pose.position.x)
+                for k, t, m, s in seen if (k == pose_key) == pose]
+
+    for pose in (False, True):
+        assert stream(worker2.seen, pose) == stream(worker.seen, pose)
+    # the worker is deterministic: its inputs in its order rebuild its grid, bit for bit
+    live_grid, live_poses, live_verdicts = _offline(config, worker.seen)
+    replay_grid, replay_poses, replay_verdicts = _offline(player_bus, worker2.seen)
+    assert np.array_equal(live_grid, worker.grid.logodds)
+    assert np.array_equal(replay_grid, worker2.grid.logodds)
+
+    # the same verdict for every reading (none is "before the first pose" in one run only)
+    assert replay_verdicts == live_verdicts
+    assert worker2.verdicts == worker.verdicts
+    # the readings the two interleavings mapped from different poses, and their cells
+    readings = {(k, s): (k, t, m, s) for k, t, m, s in worker.seen if t == messages.RANGE}
+    moved = [r for r, p in live_poses.items() if replay_poses[r] != p]
+    touches = np.zeros(live_grid.shape, dtype=np.int64)
+    for r in moved:
+        touches += (_touched(config, readings[r], live_poses[r])
+                    | _touched(config, readings[r], replay_poses[r]))
+    difference = np.abs(worker2.grid.logodds.astype(np.float64) - worker.grid.logodds)
+    info = (f"{len(moved)} of {len(readings)} readings mapped from another pose; "
+            f"{int((difference > 0).sum())} cells differ, by at most {difference.max():.3f}")
+    assert not difference[touches == 0].any(), info
+    assert (difference <= touches * ONE_READING + 1e-3).all(), info
+    replayed_maps = _maps(tmp_path / "replay")
+    assert [t for t, _ in replayed_maps] == [t for t, _ in live_maps], info
+    if not moved:
+        assert np.array_equal(worker2.grid.logodds, worker.grid.logodds)
+        assert replayed_maps == live_maps
