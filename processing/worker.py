@@ -19,6 +19,8 @@ import time
 from collections.abc import Sequence
 from typing import Any, Protocol
 
+import zenoh
+
 from bus import attachment, messages
 from bus.config import BusConfig
 from bus.ros2 import input_key, topic_of_key
@@ -126,7 +128,11 @@ class Worker(abc.ABC):
         ros2 = self.config.bus.ros2
         if ros2.enabled:
             self.ros2 = Ros2Node(self.session, ros2, f"{ros2.node}_{self.spec.name}")
-        subscribers = [self.session.declare_subscriber(k, enqueue) for k in self.inputs()]
+        # on Zenoh's network thread (not one Python thread per subscriber): the inbox then
+        # holds the samples of every input in the order the link delivered them, so a worker
+        # with two inputs (ranges and poses) interleaves them the same live and on a replay
+        handler = zenoh.handlers.Callback(enqueue, indirect=False)
+        subscribers = [self.session.declare_subscriber(k, handler) for k in self.inputs()]
         status = JsonQueryable(self.session, f"{self.base_key}/status", self.status)
         notifier.ready(f"{self.spec.name}: subscribed")
         log.info("%s (%s): subscribed to %s", self.spec.name, self.kind,

@@ -8,33 +8,20 @@ acquisition times, never on a clock), and the same float32 arithmetic in the sam
 gives the same bits. The test checks this exactly: each worker's own sequence of handled
 inputs, fed again to a fresh worker off the bus, rebuilds its grid bit for bit.
 
-But the order is not the same live and on a replay, and the grids are not compared
-exactly: the worker has two Zenoh subscribers (the sonars' ``*/*/range`` and the pose key),
-and zenoh-python runs each Python callback on a thread of its own (``Callback(indirect=True)``,
-its default). Each stream keeps its order, but whether a reading that arrives close to a pose
-update is queued before or after it depends on how those two threads are scheduled, live as
-on the replay (the player does republish in the recorded receive order). A reading then takes
-the pose before or after (~2 cm at 0.4 m/s and 20 Hz). (The odometry worker has one
-subscriber, hence byte-identical replays: tests/percept/test_bag_worker_replay.py.)
-
-The tightest honest bound follows from that. Both workers must have handled the same
-sonar readings in the same order, and the same poses in the same order (only how the two
-streams interleave may differ), and must reach the same verdict for every reading. A reading
-mapped from the same pose in both runs changes the same cells by the same amounts. So:
-
-* cells that no reading touched from a different pose (in either run) are bit-identical;
-* a cell that k such readings touched differs by at most k * (logit(p_occupied) -
-  logit(p_free)): one reading changes a cell's log-odds by something in [logit(p_free),
-  logit(p_occupied)] and clamping to +-10 never makes a difference larger (a little extra
-  room for float32 rounding);
-* the maps are published at the same stamps (the publish period runs on the readings'
-  stamps), and when no reading took a different pose the grids and every published map are
-  identical, byte for byte.
+The order is the same live and on a replay: the worker has two Zenoh subscribers (the
+sonars' ``*/*/range`` and the pose key), and both put their samples in its inbox from
+Zenoh's network thread (``Callback(indirect=False)``, :mod:`processing.worker`), so the
+inbox holds them in the order the link delivered them, and the player republishes in the
+recorded receive order. (With zenoh-python's default, a Python thread per subscriber, a
+reading arriving close to a pose update was queued before or after it as those threads were
+scheduled: 1-5 readings of ~250 took the neighbouring pose, ~2 cm away, and 22-48 of the
+19,200 cells differed.) So the replay must reproduce the live run exactly: the same readings
+and poses in the same interleaving, the same verdicts, the same grid bit for bit, and every
+published map byte for byte at the same stamps.
 """
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
@@ -42,13 +29,11 @@ import numpy as np
 from acquisition.config import parse as parse_daemon
 from bus import messages
 from bus.session import open_session
-from drivers.pose import Pose2D
 from percept.bag.player import Player
 from percept.bag.recorder import Recorder
 from percept.config import parse
 from percept.robot import robot_daemon
 from processing.runner import find_worker
-from processing.sonar_map import SonarModel
 from processing.workers.sonar_map import SonarMapWorker
 from tests.conftest import free_port, wait_for
 
@@ -62,9 +47,6 @@ DEVICES = [{"name": n, "kind": "maxbotix", "model": "HRLV", "twin": True, "mount
 MAP = {"name": "map", "kind": "sonar_map", "width_m": 8.0, "height_m": 6.0,
        "origin_x": -1.0, "origin_y": -1.0, "publish_period_s": 0.5, "queue": 100_000}
 RECORD_S = 6.0          # of acquisition time (the ground truth's stamps)
-# the most one reading can change a cell's log-odds by, between two poses
-ONE_READING = (math.log(SonarModel.p_occupied / (1 - SonarModel.p_occupied))
-               - math.log(SonarModel.p_free / (1 - SonarModel.p_free)))
 
 
 def _status_answered(session, key):
@@ -139,18 +121,6 @@ def _offline(config, seen):
         if msgtype == messages.RANGE:
             outcomes[key, stamp_ns] = verdicts[-1] if len(verdicts) > before else None
     return worker.grid.logodds, poses, outcomes
-
-
-def _touched(config, reading, pose):
-    """Cells one reading ``(key, msgtype, message, stamp)`` changes from robot ``pose``."""
-    key, _, message, _ = reading
-    scratch = SonarMapWorker(config, find_worker(config.workers, "map")).grid
-    if pose is not None:
-        model = SonarModel.from_range_message(message.field_of_view, message.min_range,
-                                              message.max_range, message.variance)
-        mount = Pose2D.from_degrees(*config.device(key.split("/")[-2]).mount)
-        scratch.update(pose.compose(mount), float(message.range), model)
-    return scratch.logodds != 0
 
 
 def test_sonar_map_on_a_replay_matches_the_live_map(tmp_path):
@@ -249,20 +219,8 @@ def test_sonar_map_on_a_replay_matches_the_live_map(tmp_path):
     # the same verdict for every reading (none is "before the first pose" in one run only)
     assert replay_verdicts == live_verdicts
     assert worker2.verdicts == worker.verdicts
-    # the readings the two interleavings mapped from different poses, and their cells
-    readings = {(k, s): (k, t, m, s) for k, t, m, s in worker.seen if t == messages.RANGE}
-    moved = [r for r, p in live_poses.items() if replay_poses[r] != p]
-    touches = np.zeros(live_grid.shape, dtype=np.int64)
-    for r in moved:
-        touches += (_touched(config, readings[r], live_poses[r])
-                    | _touched(config, readings[r], replay_poses[r]))
-    difference = np.abs(worker2.grid.logodds.astype(np.float64) - worker.grid.logodds)
-    info = (f"{len(moved)} of {len(readings)} readings mapped from another pose; "
-            f"{int((difference > 0).sum())} cells differ, by at most {difference.max():.3f}")
-    assert not difference[touches == 0].any(), info
-    assert (difference <= touches * ONE_READING + 1e-3).all(), info
-    replayed_maps = _maps(tmp_path / "replay")
-    assert [t for t, _ in replayed_maps] == [t for t, _ in live_maps], info
-    if not moved:
-        assert np.array_equal(worker2.grid.logodds, worker.grid.logodds)
-        assert replayed_maps == live_maps
+    # the same interleaving of the two inputs, hence the same pose for every reading
+    assert [(k, s) for k, _, _, s in worker2.seen] == [(k, s) for k, _, _, s in worker.seen]
+    assert replay_poses == live_poses
+    assert np.array_equal(worker2.grid.logodds, worker.grid.logodds)
+    assert _maps(tmp_path / "replay") == live_maps
