@@ -339,13 +339,6 @@ class CameraProducer:
                 pack_kernel.sensor_kernel()
 
     # --- FrameProducer -----------------------------------------------------------------------
-    @property
-    def renders_ahead(self) -> bool:
-        """Whether the device may make the next frame before it starts: on the fast path a
-        frame is a function of its exposure instants alone; the analog path's encoder and
-        digitizer carry state from frame to frame (:mod:`sims.video.v4l2_server`)."""
-        return self.spec.path != "analog"
-
     def fields(self, frame: int, t_first: float, t_second: float,
                fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray] | None:
         with self.lock:

@@ -26,21 +26,6 @@ genlocked, so a stereo pair exposes together) and its second during the next hal
 The producer renders field ``k`` at the middle of its exposure, ``T_k - exposure_s / 2``
 where ``T_k`` is the start of the field's transmission (a frame-transfer CCD moves the
 charge at the vertical retrace; the exposure ends there).
-
-**Rendering ahead** (design decision): what a frame shows is a function of its exposure
-instants only (the world and its movers are functions of time), so once frame ``n`` is made
-the twin starts making frame ``n + 1`` on its render thread while it waits for ``n``'s end of
-frame. Made on demand, frame ``n`` is started at its own start and, if it takes two periods
-(80 ms) or more, the frame after it is lost; made ahead, it is started a period earlier (at
-frame ``n - 1``'s start, once that one is made), so it may take up to three: at 10 ms a render
-the twin absorbs 110 ms instead of 70 ms of being held off the CPU by a busy machine and
-delivers every frame, as the real camera, whose work is done in its own hardware, would.
-The frame made ahead is used only if it is the frame that then starts, in the same format
-and stream; anything else (streaming stopped, buffers changed, frames lost, no lock) discards
-it (counted). A fault that changes the producer's output (``noisy``) applies from the frame
-after the one already made. A producer says whether it may be run ahead
-(``renders_ahead``); the analog path (composite encoder and digitizer, with state carried
-from frame to frame) does not.
 """
 
 from __future__ import annotations
@@ -88,9 +73,6 @@ class FrameProducer(Protocol):
                fmt: v.CaptureFormat) -> tuple[np.ndarray, np.ndarray] | None: ...
 
 
-Submit = Callable[[Callable[[], Any]], "concurrent.futures.Future[Any]"]
-
-
 @dataclass
 class DeviceCounters:
     frames: int = 0       # frames the signal carried while streaming (sequence advances)
@@ -98,8 +80,6 @@ class DeviceCounters:
     dropped: int = 0      # frames with no queued buffer at their start
     no_signal: int = 0    # frames without lock
     overrun: int = 0      # frames lost because the twin's rendering ran late
-    ahead: int = 0        # frames made ahead and delivered
-    ahead_discarded: int = 0   # frames made ahead and thrown away (not the frame that came)
 
 
 class GrabberDevice:
@@ -137,7 +117,6 @@ class GrabberDevice:
         self.sequence = 0
         self.t0_ns = 0
         self.next_frame = 0
-        self._ahead: tuple[tuple[Any, ...], concurrent.futures.Future[Any]] | None = None
 
     # --- negotiation ---------------------------------------------------------------------
     def _adjust(self, width: int, height: int, fourcc: str, field: int) -> v.CaptureFormat:
@@ -278,15 +257,12 @@ class GrabberDevice:
 
     def run_frame(self, send: Callable[[dict[str, Any]], None],
                   wait_until: Callable[[int], bool],
-                  compute: Callable[[Callable[[], Any]], Any] = lambda fn: fn(),
-                  submit: Submit | None = None) -> None:
+                  compute: Callable[[Callable[[], Any]], Any] = lambda fn: fn()) -> None:
         """Capture the frame that starts now: claim a buffer, produce, deliver at EOF.
 
         The signal does not wait for the twin: if rendering the last frame ran past this
         one's start, the frames whose start has passed are lost (``overrun``; the sequence
-        counts them, as a decoder counts frames it had no buffer for). ``compute`` runs a
-        render and waits for it; ``submit`` (None: no rendering ahead) starts one and returns
-        its future, for the next frame."""
+        counts them, as a decoder counts frames it had no buffer for)."""
         frame_ns = round(self.frame_s() * 1e9)
         late = (time.monotonic_ns() - (self.t0_ns + self.next_frame * frame_ns)) // frame_ns
         if late > 0:
@@ -298,11 +274,9 @@ class GrabberDevice:
         self.next_frame += 1
         start_ns = self.t0_ns + n * frame_ns
         field_ns = frame_ns // 2
-        ahead, self._ahead = self._ahead, None
         if not self.locked():
             self.counters.no_signal += 1
             self._was_unlocked = True
-            self._discard(ahead)
             return
         sequence = self.sequence
         self.sequence += 1
@@ -310,23 +284,16 @@ class GrabberDevice:
         alternate = self.fmt.field == v.FIELD_ALTERNATE
         if not self.queued:
             self.counters.dropped += 1
-            self._discard(ahead)
             return
         first = self.queued.pop(0)
+        half = self.exposure_s / 2
+        t_first = self.world_time(start_ns - round(half * 1e9))
+        t_second = self.world_time(start_ns + field_ns - round(half * 1e9))
         fmt, generation = self.fmt, self.generation
-        job = self._frame_job(n, start_ns, fmt)
         # rendering runs beside the request loop (the kernel answers QBUF while DMA runs)
-        if ahead is not None and ahead[0] == job[0]:
-            self.counters.ahead += 1
-            fields = compute(ahead[1].result)
-        else:
-            self._discard(ahead)
-            fields = compute(job[1])
+        fields = compute(lambda: self.producer.fields(n, t_first, t_second, fmt))
         if self.generation != generation:
             return          # streaming stopped, or the buffers changed, while rendering
-        if submit is not None and getattr(self.producer, "renders_ahead", False):
-            following = self._frame_job(n + 1, start_ns + frame_ns, fmt)
-            self._ahead = (following[0], submit(following[1]))
         flags = v.BUF_FLAG_TIMESTAMP_MONOTONIC | v.BUF_FLAG_TSTAMP_SRC_EOF
         if self._was_unlocked:
             flags |= v.BUF_FLAG_ERROR
@@ -362,20 +329,6 @@ class GrabberDevice:
         if due(start_ns + frame_ns):
             send(self._event(first, layout.nbytes, sequence, start_ns + frame_ns, flags,
                              self.fmt.field))
-
-    def _frame_job(self, n: int, start_ns: int, fmt: v.CaptureFormat
-                   ) -> tuple[tuple[Any, ...], Callable[[], Any]]:
-        """Frame ``n`` (starting at ``start_ns``) as (its identity, the render that makes
-        it): the world times of its two fields' exposures, in ``fmt``."""
-        half_ns = round(self.exposure_s / 2 * 1e9)
-        t_first = self.world_time(start_ns - half_ns)
-        t_second = self.world_time(start_ns + round(self.frame_s() * 1e9) // 2 - half_ns)
-        key = (n, fmt, self.generation, t_first, t_second)
-        return key, lambda: self.producer.fields(n, t_first, t_second, fmt)
-
-    def _discard(self, ahead: tuple[tuple[Any, ...], Any] | None) -> None:
-        if ahead is not None:
-            self.counters.ahead_discarded += 1
 
     def _layout(self, fields: tuple[np.ndarray, np.ndarray],
                 parity: tuple[int, int]) -> np.ndarray:
@@ -490,8 +443,7 @@ class GrabberServer(threading.Thread):
                 self._serve(min(timeout, 0.1))
                 due = self.device.next_event_ns()
                 if due is not None and time.monotonic_ns() >= due:
-                    self.device.run_frame(self._send_event, self._wait_until, self._compute,
-                                          self._pool.submit)
+                    self.device.run_frame(self._send_event, self._wait_until, self._compute)
         except Exception:   # the twin must never die silently
             log.exception("grabber twin %s failed", self.path)
             raise
