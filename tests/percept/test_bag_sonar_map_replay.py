@@ -22,8 +22,6 @@ published map byte for byte at the same stamps.
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from acquisition.config import parse as parse_daemon
@@ -36,6 +34,7 @@ from percept.robot import robot_daemon
 from processing.runner import find_worker
 from processing.workers.sonar_map import SonarMapWorker
 from tests.conftest import free_port, wait_for
+from tests.percept.replay_helpers import run_on, settled
 
 # front and front_left face 30 degrees apart: within the worker's cross-talk angle, so the
 # (stamp-driven) cross-talk filter is exercised too
@@ -47,10 +46,6 @@ DEVICES = [{"name": n, "kind": "maxbotix", "model": "HRLV", "twin": True, "mount
 MAP = {"name": "map", "kind": "sonar_map", "width_m": 8.0, "height_m": 6.0,
        "origin_x": -1.0, "origin_y": -1.0, "publish_period_s": 0.5, "queue": 100_000}
 RECORD_S = 6.0          # of acquisition time (the ground truth's stamps)
-
-
-def _status_answered(session, key):
-    return any(r.ok is not None for r in session.get(key, timeout=1.0))
 
 
 def _observed(worker):
@@ -68,20 +63,10 @@ def _observed(worker):
 
 
 def _map_run(session, config):
-    """A sonar map worker on ``session``; returns (worker, stop, thread) once it subscribed
-    (its status queryable, declared after its subscribers, answers)."""
-    worker = _observed(SonarMapWorker(config, find_worker(config.workers, "map")))
-    stop = threading.Event()
-    thread = threading.Thread(target=worker.run, args=(stop, None, session))
-    thread.start()
-    wait_for(lambda: _status_answered(session, f"{config.bus.prefix}/processing/map/status"),
-             20, "the worker to subscribe")
-    return worker, stop, thread
-
-
-def _settled(worker):
-    c = worker.counters
-    return c["received"] == c["processed"] + c["undecodable"] + c["errors"]
+    """A worker on ``session``, once it subscribed: (worker, stop, thread)."""
+    spec = find_worker(config.workers, "map")
+    worker = _observed(SonarMapWorker(config, spec))
+    return run_on(session, worker, config.bus.prefix)
 
 
 class _PoseSpan:
@@ -149,7 +134,7 @@ def test_sonar_map_on_a_replay_matches_the_live_map(tmp_path):
                  f"{RECORD_S} s of ground truth and 50 mapped readings")
     finally:
         daemon.shutdown()
-        wait_for(lambda: _settled(worker), 10, "the worker to finish its inputs")
+        wait_for(lambda: settled(worker), 10, "the worker to finish its inputs")
         stop.set()
         thread.join(timeout=10)
         recorder.stop()
@@ -182,7 +167,7 @@ def test_sonar_map_on_a_replay_matches_the_live_map(tmp_path):
                  "the worker to match every sonar and the pose")
         played = player.run()
         wait_for(lambda: worker2.counters["received"] >= played.messages
-                 and _settled(worker2)
+                 and settled(worker2)
                  and replay.streams.get(map_key) is not None
                  and replay.streams[map_key].messages >= len(live_maps), 30,
                  "the replayed map")

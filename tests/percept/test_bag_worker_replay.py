@@ -3,8 +3,6 @@ live from the recorded wheel encoders."""
 
 from __future__ import annotations
 
-import threading
-
 from acquisition.config import parse as parse_daemon
 from bus.session import open_session
 from percept.bag.player import Player
@@ -14,6 +12,7 @@ from percept.robot import robot_daemon
 from processing.runner import find_worker
 from processing.workers.odometry import OdometryWorker
 from tests.conftest import free_port, wait_for
+from tests.percept.replay_helpers import run_on, settled
 
 LEFT = {"name": "left", "kind": "can_encoder", "interface": "virtual", "can_id": 0x181,
         "code": "quadrature", "lines_per_rev": 1024, "counter_bits": 16, "wheel": "left",
@@ -26,25 +25,11 @@ ODOMETRY = {"name": "odo", "kind": "odometry", "counts_per_rev": 4096,
             "wheel_base_m": 0.3}
 
 
-def _status_answered(session, key):
-    return any(r.ok is not None for r in session.get(key, timeout=1.0))
-
-
 def _odometry_run(session, config):
-    """An odometry worker on ``session``; returns (worker, stop, thread) once it subscribed
-    (its status queryable, declared after its subscribers, answers)."""
-    worker = OdometryWorker(config, find_worker(config.workers, "odo"))
-    stop = threading.Event()
-    thread = threading.Thread(target=worker.run, args=(stop, None, session))
-    thread.start()
-    wait_for(lambda: _status_answered(session, f"{config.bus.prefix}/processing/odo/status"),
-             20, "the worker to subscribe")
-    return worker, stop, thread
-
-
-def _settled(worker):
-    c = worker.counters
-    return c["received"] == c["processed"] + c["undecodable"] + c["errors"]
+    """A worker on ``session``, once it subscribed: (worker, stop, thread)."""
+    spec = find_worker(config.workers, "odo")
+    worker = OdometryWorker(config, spec)
+    return run_on(session, worker, config.bus.prefix)
 
 
 def test_odometry_on_a_replay_equals_the_live_odometry(tmp_path):
@@ -70,7 +55,7 @@ def test_odometry_on_a_replay_equals_the_live_odometry(tmp_path):
                  and recorder.streams[odom_key].messages >= 200, 60, "200 live odometry steps")
     finally:
         daemon.shutdown()
-        wait_for(lambda: _settled(worker), 10, "the worker to finish its inputs")
+        wait_for(lambda: settled(worker), 10, "the worker to finish its inputs")
         stop.set()
         thread.join(timeout=10)
         recorder.stop()
@@ -94,7 +79,7 @@ def test_odometry_on_a_replay_equals_the_live_odometry(tmp_path):
         player.close()
         wait_for(lambda: replay.streams.get(odom_key) is not None
                  and replay.streams[odom_key].messages >= live.messages
-                 and _settled(worker2), 30, "the replayed odometry")
+                 and settled(worker2), 30, "the replayed odometry")
     finally:
         stop2.set()
         thread2.join(timeout=10)
