@@ -6,11 +6,14 @@ on ``/processing/<worker>/<stream>``, the simulation's on ``/sim/...``), schema 
 ``ros2msg`` (the .msg text with its dependencies, as rosbag2 writes it), message encoding
 ``cdr``: the daemon's CDR bytes go out unchanged, stamped with the sample's acquisition
 time (its attachment). Extra channels: ``/tf_static`` (``base_link`` -> each device's
-``frame_id`` from its ``mount``, ``map`` -> ``odom`` identity) and, in simulation, ``/tf``
-(``odom`` -> ``base_link`` from ``<prefix>/sim/ground_truth/odom``).
+``frame_id`` from its ``mount``, ``map`` -> ``odom`` identity), in simulation ``/tf``
+(``odom`` -> ``base_link`` from ``<prefix>/sim/ground_truth/odom``), and ``/range_cones``
+(``visualization_msgs/MarkerArray``: each ranger's field of view as a sector drawn to its
+latest ``sensor_msgs/Range``, see :func:`range_cone`), for viewers that draw no Range.
 
 Nothing reaches the viewer's process that no client subscribed to: a device stream's Zenoh
-subscriber is declared on a channel's first subscription and undeclared on its last.
+subscriber is declared on a channel's first subscription and undeclared on its last (the
+Range streams' also while a client subscribes to ``/range_cones``).
 Workers' and the simulation's streams are found by a discovery subscriber on
 ``<prefix>/processing/**`` and ``<prefix>/sim/**`` (their streams are not in the config).
 
@@ -34,6 +37,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from bus import attachment, messages
@@ -41,8 +45,9 @@ from bus.errors import BusLayerError
 
 log = logging.getLogger("percept.view")
 
-__all__ = ["BODY_FRAME", "DropOldest", "FoxgloveBridge", "Stream", "ViewError",
-           "device_streams", "msgdef", "mount_transforms", "stream_topic"]
+__all__ = ["BODY_FRAME", "RANGE_CONES_TOPIC", "DropOldest", "FoxgloveBridge", "Stream",
+           "ViewError", "device_streams", "msgdef", "mount_transforms", "range_cone",
+           "stream_topic"]
 
 BODY_FRAME, ODOM_FRAME, MAP_FRAME = "base_link", "odom", "map"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
@@ -51,6 +56,16 @@ IMAGE_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedIma
 # LaserScan's +x is the scanner's 0 deg ray, at its right: the mount's yaw is its 90 deg ray
 SCAN_FRAME_YAW_DEG = -90.0
 CAMERA_KINDS = frozenset({"framegrabber"})
+RANGE_CONES_TOPIC = "/range_cones"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+CONE_ARC_SEGMENTS = 16            # straight pieces of a cone's arc
+CONE_LIFETIME_NS = 500_000_000    # a cone no newer Range replaced vanishes after 0.5 s
+CONE_LINE_WIDTH_M = 0.01
+CONE_NAN_LINE_M = 0.05            # NaN (no reading): a short line along the beam, no arc
+# (r, g, b, a) by Range.radiation_type (0 ULTRASOUND, 1 INFRARED); the dim one for +inf
+CONE_COLOURS = {0: (0.15, 0.65, 1.0, 0.9), 1: (1.0, 0.3, 0.15, 0.9)}
+CONE_OTHER_COLOUR = (0.8, 0.8, 0.8, 0.9)
+CONE_DIM = 0.3                    # +inf (nothing within max_range): colour and alpha x0.3
 
 
 class ViewError(BusLayerError):
@@ -162,6 +177,61 @@ def mount_transforms(config: Any, stamp_ns: int) -> bytes:
                               TF_MESSAGE)
 
 
+def range_cone(message: Any, ns: str, marker_id: int) -> Any:
+    """The ``visualization_msgs/Marker`` of one ``sensor_msgs/Range``: a LINE_STRIP in the
+    ranger's frame (``message.header.frame_id``, its stamp) from the apex at the origin along
+    the ray at -field_of_view/2 about +x, the arc at the range across the field of view, and
+    back to the apex. As REP 117 reads the range: +inf (nothing within max_range) draws the
+    arc at max_range in a dim colour, -inf (closer than min_range) at min_range, NaN (no
+    reading) no arc, only a short line along +x. Coloured by radiation type (ultrasound blue,
+    infrared red); ``ns`` and ``marker_id`` fixed per device so that each replaces the last;
+    ``lifetime`` 0.5 s, ``frame_locked``."""
+    t = messages.TYPESTORE.types
+    marker_type = t["visualization_msgs/msg/Marker"]
+    point = t["geometry_msgs/msg/Point"]
+    r, g, b, a = CONE_COLOURS.get(message.radiation_type, CONE_OTHER_COLOUR)
+    value = float(message.range)
+    if math.isnan(value):
+        points = [point(x=0.0, y=0.0, z=0.0), point(x=CONE_NAN_LINE_M, y=0.0, z=0.0)]
+    else:
+        if value == math.inf:
+            value = float(message.max_range)
+            r, g, b, a = r * CONE_DIM, g * CONE_DIM, b * CONE_DIM, a * CONE_DIM
+        elif value == -math.inf:
+            value = float(message.min_range)
+        half = float(message.field_of_view) / 2
+        arc = [-half + 2 * half * i / CONE_ARC_SEGMENTS for i in range(CONE_ARC_SEGMENTS + 1)]
+        points = [point(x=0.0, y=0.0, z=0.0),
+                  *(point(x=value * math.cos(angle), y=value * math.sin(angle), z=0.0)
+                    for angle in arc),
+                  point(x=0.0, y=0.0, z=0.0)]
+    sec, nanosec = divmod(CONE_LIFETIME_NS, 1_000_000_000)
+    return marker_type(
+        header=messages.Header(stamp=message.header.stamp, frame_id=message.header.frame_id),
+        ns=ns, id=marker_id, type=marker_type.LINE_STRIP, action=marker_type.ADD,
+        pose=t["geometry_msgs/msg/Pose"](
+            position=point(x=0.0, y=0.0, z=0.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+        scale=t["geometry_msgs/msg/Vector3"](x=CONE_LINE_WIDTH_M, y=0.0, z=0.0),
+        color=t["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a),
+        lifetime=t["builtin_interfaces/msg/Duration"](sec=sec, nanosec=nanosec),
+        frame_locked=True, points=points, colors=[],
+        texture_resource="", texture=t["sensor_msgs/msg/CompressedImage"](
+            header=messages.Header(stamp=messages.Time(sec=0, nanosec=0), frame_id=""),
+            format="", data=np.zeros(0, dtype=np.uint8)),
+        uv_coordinates=[], text="", mesh_resource="",
+        mesh_file=t["visualization_msgs/msg/MeshFile"](filename="",
+                                                        data=np.zeros(0, dtype=np.uint8)),
+        mesh_use_embedded_materials=False)
+
+
+def range_cones(payload: bytes, ns: str, marker_id: int) -> bytes:
+    """``/range_cones`` as CDR: a MarkerArray of the one cone of a Range's CDR bytes."""
+    marker = range_cone(messages.deserialize(payload, messages.RANGE), ns, marker_id)
+    return messages.serialize(messages.TYPESTORE.types[MARKER_ARRAY](markers=[marker]),
+                              MARKER_ARRAY)
+
+
 def odom_transform(payload: bytes) -> bytes:
     """``/tf`` as CDR from a ground-truth ``nav_msgs/Odometry``: ``odom`` -> its child."""
     odom = messages.deserialize(payload, messages.ODOMETRY)
@@ -266,6 +336,7 @@ class FoxgloveBridge:
         self.logged = 0
         self.undecodable = 0
         self._subscribers: dict[str, Any] = {}        # topic -> zenoh subscriber
+        self.ranger_topics: dict[str, int] = {}       # Range device topic -> its cone's id
         self._discovery: list[Any] = []
         self._commands: deque[Callable[[], None]] = deque()
         self._lock = threading.RLock()
@@ -291,6 +362,10 @@ class FoxgloveBridge:
                 from exc
         for stream in device_streams(self.config):
             self._advertise(stream)
+            if stream.msgtype == messages.RANGE:
+                self.ranger_topics[stream.topic] = len(self.ranger_topics)
+        if self.ranger_topics:
+            self._advertise(Stream("", RANGE_CONES_TOPIC, MARKER_ARRAY))
         self._advertise(Stream("", TF_STATIC_TOPIC, TF_MESSAGE))
         if self.simulated:
             self._advertise(Stream("", TF_TOPIC, TF_MESSAGE))
@@ -383,22 +458,36 @@ class FoxgloveBridge:
         self._commands.append(command)
         self.queue.ready.set()
 
+    def _sources(self, topic: str) -> list[str]:
+        """The device streams a channel needs: ``/range_cones`` every Range stream's."""
+        return list(self.ranger_topics) if topic == RANGE_CONES_TOPIC else [topic]
+
+    def _wanted(self, topic: str) -> bool:
+        """Whether a device stream must be fetched: a client subscribes to it, or (a Range
+        stream) to ``/range_cones``."""
+        return topic in self.subscribed_topics or (
+            topic in self.ranger_topics and RANGE_CONES_TOPIC in self.subscribed_topics)
+
     def _follow(self, topic: str) -> None:
-        """Declare the Zenoh subscriber of a device stream (first subscription)."""
-        stream = self.streams.get(topic)
-        if stream is None or not stream.keyexpr or stream.discovered:
-            return
-        if topic not in self.subscribed_topics or topic in self._subscribers:
-            return
-        self._subscribers[topic] = self.session.declare_subscriber(
-            stream.keyexpr, lambda sample, s=stream: self._on_sample(sample, s))
+        """Declare the Zenoh subscribers of the device streams a channel needs (its first
+        subscription)."""
+        for source in self._sources(topic):
+            stream = self.streams.get(source)
+            if stream is None or not stream.keyexpr or stream.discovered:
+                continue
+            if not self._wanted(source) or source in self._subscribers:
+                continue
+            self._subscribers[source] = self.session.declare_subscriber(
+                stream.keyexpr, lambda sample, s=stream: self._on_sample(sample, s))
 
     def _unfollow(self, topic: str) -> None:
-        if topic in self.subscribed_topics:
-            return
-        subscriber = self._subscribers.pop(topic, None)
-        if subscriber is not None:
-            subscriber.undeclare()
+        """Undeclare those no channel needs any longer (a channel's last unsubscription)."""
+        for source in self._sources(topic):
+            if self._wanted(source):
+                continue
+            subscriber = self._subscribers.pop(source, None)
+            if subscriber is not None:
+                subscriber.undeclare()
 
     # --- Zenoh callbacks (never block: copy, queue, return) -----------------------------
     def _on_sample(self, sample: zenoh.Sample, stream: Stream) -> None:
@@ -447,6 +536,8 @@ class FoxgloveBridge:
                 and TF_TOPIC in self.subscribed_topics:
             self.channels[TF_TOPIC].log(odom_transform(item.payload), log_time=item.stamp_ns)
             self.logged += 1
+        if stream.topic in self.ranger_topics and RANGE_CONES_TOPIC in self.subscribed_topics:
+            self._deliver_cone(stream, item)
         if stream.topic not in self.subscribed_topics:
             return
         channel = self.channels[stream.topic]
@@ -455,6 +546,19 @@ class FoxgloveBridge:
         else:
             channel.log(item.payload, log_time=item.stamp_ns)
             self.logged += 1
+
+    def _deliver_cone(self, stream: Stream, item: Item) -> None:
+        """``/range_cones`` from one Range sample (``ns`` its device, the key's name); an
+        undecodable Range is counted and still forwarded on its own topic."""
+        try:
+            cones = range_cones(item.payload, stream.keyexpr.split("/")[-2],
+                                self.ranger_topics[stream.topic])
+        except Exception:  # noqa: BLE001 - untrusted payload
+            self.undecodable += 1
+            log.debug("no cone from %s", item.key, exc_info=True)
+            return
+        self.channels[RANGE_CONES_TOPIC].log(cones, log_time=item.stamp_ns)
+        self.logged += 1
 
     def _deliver_image(self, channel: Any, item: Item) -> None:
         """An image to each subscribed client, at most one per ``image_hz`` period each."""

@@ -27,12 +27,14 @@ from acquisition.config import parse  # noqa: E402
 from bus import attachment, messages  # noqa: E402
 from bus.session import open_session  # noqa: E402
 from percept.foxglove_bridge import (  # noqa: E402
+    RANGE_CONES_TOPIC,
     ClientState,
     DropOldest,
     FoxgloveBridge,
     Item,
     Stream,
     msgdef,
+    range_cone,
     stream_topic,
 )
 from percept.robot import robot_daemon  # noqa: E402
@@ -43,6 +45,9 @@ SONAR = {"name": "sonar_front", "kind": "maxbotix", "model": "LV", "twin": True,
          "mount": [0.20, 0.05, 30.0], "reconnect_min_s": 0.05, "reconnect_max_s": 0.2}
 LIDAR = {"name": "lidar_front", "kind": "sick_lms", "twin": True, "mount": [0.10, 0.0, 0.0]}
 CAMERA = {"name": "cam", "kind": "framegrabber", "twin": True, "mount": [0.1, 0.0, 0.0]}
+IR = {"name": "ir_left", "kind": "ir_ranger", "model": "GP2Y0A21", "adc": "mcp3008",
+      "spi_device": "0.0", "channel": "voltage0", "vref_v": 3.3, "twin": True,
+      "mount": [0.0, 0.12, 90.0]}
 
 
 def make_config(tmp_path, *devices, prefix=None, listen=None):
@@ -499,7 +504,7 @@ def test_the_layout_names_only_topics_the_built_in_robot_serves():
 
     path = Path(__file__).resolve().parents[2] / "foxglove" / "percept_layout.json"
     layout = json.loads(path.read_text())
-    served = {s.topic for s in device_streams(config_mod.load_default())}
+    served = {s.topic for s in device_streams(config_mod.load_default())} | {RANGE_CONES_TOPIC}
     named = set()
     for config in layout["configById"].values():
         named |= set(config.get("topics", {}))
@@ -514,3 +519,157 @@ def test_the_layout_names_only_topics_the_built_in_robot_serves():
             node["second"])
     assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
     assert "/lidar_front/scan" in named and named <= served
+
+
+def test_range_cones_are_drawn_from_the_rangers_only_while_subscribed(viewer):
+    """A client subscribing to ``/range_cones`` alone gets MarkerArrays (decoded from the
+    advertised schema text): one LINE_STRIP per Range sample in the ranger's frame, the arc at
+    the range (+inf: max_range, -inf: min_range) across +-field_of_view/2, the Range's stamp.
+    The bridge fetches the Range streams for it, without sending them, and stops with the
+    last subscription to the cones, but keeps a Range stream a client still watches."""
+    daemon, client, bridge = viewer([SONAR, IR])
+    prefix = daemon.config.bus.prefix
+    frames = {d.name: d.frame_id for d in daemon.config.devices}
+    on_bus: dict[tuple[str, int], Any] = {}                 # (frame, stamp) -> the Range
+
+    def witness_range(sample):
+        message = messages.deserialize(sample.payload.to_bytes(), messages.RANGE)
+        on_bus[message.header.frame_id, messages.stamp_ns(message.header)] = message
+
+    witness = client.declare_subscriber(f"{prefix}/*/*/range", witness_range)
+    rangers = {"/sonar_front/range", "/ir_left/range"}
+
+    def cones(fox):
+        return [(t, decode(fox.channels[RANGE_CONES_TOPIC], p))
+                for t, p in fox.payloads(RANGE_CONES_TOPIC)]
+
+    def devices_seen(fox):
+        return [m.ns for _, a in cones(fox) for m in a.markers]
+
+    async def scenario():
+        fox = await SpecClient.connect(bridge.port)
+        await fox.until(lambda: {RANGE_CONES_TOPIC, *rangers} <= set(fox.channels))
+        assert not set(bridge._subscribers)                 # nothing fetched yet
+        await fox.subscribe(RANGE_CONES_TOPIC)
+        await fox.until(lambda: all(devices_seen(fox).count(d) >= 3
+                                    for d in ("sonar_front", "ir_left")))
+        assert set(bridge._subscribers) == rangers          # the cones need the rangers
+        # a client watching a Range topic too keeps it when the cones go
+        await fox.subscribe("/sonar_front/range")
+        await fox.until(lambda: fox.payloads("/sonar_front/range"))
+        await fox.unsubscribe(RANGE_CONES_TOPIC)
+        await asyncio.to_thread(wait_for, lambda: set(bridge._subscribers) ==
+                                {"/sonar_front/range"}, 10, "/ir_left/range undeclared")
+        await fox.unsubscribe("/sonar_front/range")
+        await asyncio.to_thread(wait_for, lambda: not bridge._subscribers, 10,
+                                "every Range subscriber undeclared")
+        await fox.ws.close()
+        return fox
+
+    try:
+        fox = run(scenario())
+        received = cones(fox)
+        keys = {(m.header.frame_id, messages.stamp_ns(m.header))
+                      for _, a in received for m in a.markers}
+        wait_for(lambda: keys <= set(on_bus), 10, "the witness saw every Range")
+    finally:
+        witness.undeclare()
+    channel = fox.channels[RANGE_CONES_TOPIC]
+    assert (channel["schemaName"], channel["schema"]) == (
+        "visualization_msgs/msg/MarkerArray", msgdef("visualization_msgs/msg/MarkerArray"))
+    assert {topic for topic, _, _ in fox.data} == {RANGE_CONES_TOPIC, "/sonar_front/range"}
+    ids: dict[str, set[int]] = {}
+    colours: dict[str, set[tuple]] = {}
+    for timestamp, array in received:
+        (marker,) = array.markers                           # one cone per Range sample
+        device = marker.ns
+        ids.setdefault(device, set()).add(marker.id)
+        assert marker.header.frame_id == frames[device]
+        stamp = messages.stamp_ns(marker.header)
+        assert timestamp == stamp
+        measured = on_bus[marker.header.frame_id, stamp]
+        assert (marker.type, marker.action, marker.frame_locked) == (4, 0, True)  # LINE_STRIP
+        assert (marker.lifetime.sec, marker.lifetime.nanosec) == (0, 500_000_000)
+        expected = measured.range
+        if math.isnan(expected):
+            continue
+        if math.isinf(expected):
+            expected = measured.max_range if expected > 0 else measured.min_range
+        rgb = (marker.color.r, marker.color.g, marker.color.b)
+        colours.setdefault(device, set()).add(tuple(round(c / max(rgb), 3) for c in rgb))
+        apex, *arc, back = marker.points
+        assert (apex.x, apex.y, back.x, back.y) == (0.0, 0.0, 0.0, 0.0)
+        for p in arc:
+            assert math.hypot(p.x, p.y) == pytest.approx(expected, abs=1e-3)
+        angles = [math.atan2(p.y, p.x) for p in arc]
+        assert max(angles) == pytest.approx(measured.field_of_view / 2, abs=1e-6)
+        assert min(angles) == pytest.approx(-measured.field_of_view / 2, abs=1e-6)
+    assert set(ids) == {"sonar_front", "ir_left"}
+    assert all(len(i) == 1 for i in ids.values()) and len(set().union(*ids.values())) == 2
+    # one hue per radiation type (+inf only dims it); the test world leaves ir_left at +inf
+    assert len(colours["sonar_front"]) == len(colours["ir_left"]) == 1
+    assert colours["sonar_front"] != colours["ir_left"]
+
+
+def _range(value: float, radiation: int = 0) -> Any:
+    return messages.Range(header=messages.header(1_700_000_000_123_456_789, "sonar_x"),
+                          radiation_type=radiation, field_of_view=math.radians(30.0),
+                          min_range=0.2, max_range=6.0, range=value, variance=0.0)
+
+
+def test_a_range_cone_follows_rep_117():
+    """A reading: the arc at the range; +inf: at max_range, dimmer; -inf: at min_range;
+    NaN: no arc, a short line along the beam. Ultrasound and infrared differ in colour."""
+    half = math.radians(15.0)
+
+    def arc(marker):
+        apex, *points, back = marker.points
+        assert (apex.x, apex.y, back.x, back.y) == (0.0, 0.0, 0.0, 0.0)
+        return points
+
+    finite = range_cone(_range(1.25), "sonar_x", 4)
+    assert (finite.ns, finite.id, finite.header.frame_id) == ("sonar_x", 4, "sonar_x")
+    assert messages.stamp_ns(finite.header) == 1_700_000_000_123_456_789
+    assert (finite.type, finite.frame_locked) == (4, True)
+    assert finite.lifetime.sec + finite.lifetime.nanosec * 1e-9 == pytest.approx(0.5)
+    points = arc(finite)
+    assert len(points) >= 3
+    assert all(math.hypot(p.x, p.y) == pytest.approx(1.25, abs=1e-9) for p in points)
+    assert math.atan2(points[0].y, points[0].x) == pytest.approx(-half)
+    assert math.atan2(points[-1].y, points[-1].x) == pytest.approx(half)
+    assert all(p.z == 0.0 for p in finite.points)
+
+    far = range_cone(_range(math.inf), "sonar_x", 4)
+    assert all(math.hypot(p.x, p.y) == pytest.approx(6.0) for p in arc(far))
+    assert far.color.a < finite.color.a
+    assert far.color.r + far.color.g + far.color.b < finite.color.r + finite.color.g \
+        + finite.color.b
+
+    near = range_cone(_range(-math.inf), "sonar_x", 4)
+    assert all(math.hypot(p.x, p.y) == pytest.approx(0.2) for p in arc(near))
+    assert near.color == finite.color
+
+    none = range_cone(_range(math.nan), "sonar_x", 4)
+    assert len(none.points) == 2                            # apex and a short line, no arc
+    assert all(p.y == 0.0 and 0.0 <= p.x < 0.2 for p in none.points)
+    assert none.points[1].x > 0.0
+
+    infrared = range_cone(_range(1.25, messages.Range.INFRARED), "ir_x", 5)
+    assert (infrared.color.r, infrared.color.g, infrared.color.b) != (
+        finite.color.r, finite.color.g, finite.color.b)
+
+
+def test_the_layouts_3d_panel_shows_the_cones_rangers_and_robot_cameras_frustums():
+    from pathlib import Path
+
+    from percept import config as config_mod
+    from percept.foxglove_bridge import device_streams
+
+    path = Path(__file__).resolve().parents[2] / "foxglove" / "percept_layout.json"
+    topics = json.loads(path.read_text())["configById"]["3D!percept"]["topics"]
+    rangers = {s.topic for s in device_streams(config_mod.load_default())
+               if s.msgtype == messages.RANGE}
+    assert rangers
+    for topic in (RANGE_CONES_TOPIC, *rangers, "/camera_left/camera_info",
+                  "/camera_right/camera_info"):
+        assert topics[topic]["visible"] is True, topic   # CameraInfo is off by default
