@@ -143,13 +143,22 @@ def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, fl
             cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
 
 
+def _qmul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+          ) -> tuple[float, float, float, float]:
+    """The rotation ``a`` after ``b`` (quaternions as (x, y, z, w))."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
 def _transform(stamp_ns: int, parent: str, child: str, x: float, y: float,
-               q: tuple[float, float, float, float]) -> Any:
+               q: tuple[float, float, float, float], z: float = 0.0) -> Any:
     t = messages.TYPESTORE.types
     return t["geometry_msgs/msg/TransformStamped"](
         header=messages.header(stamp_ns, parent), child_frame_id=child,
         transform=t["geometry_msgs/msg/Transform"](
-            translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
+            translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
             rotation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
 
 
@@ -157,7 +166,9 @@ def mount_transforms(config: Any, stamp_ns: int) -> bytes:
     """``/tf_static`` as CDR: ``map`` -> ``odom`` identity, and ``base_link`` -> each
     device's ``frame_id`` at its ``mount`` [x m, y m, yaw deg]. A laser scanner's frame is
     turned by -90 deg (its +x is its 0 deg ray, the mount's yaw its 90 deg ray); a camera's
-    is its optical frame (z forward, x right, y down)."""
+    is its optical frame (z forward, x right, y down), at its ``camera_height_m`` and
+    pitched down by its ``pitch_deg``; a camera with ``fixed_mount`` hangs in the room, so
+    its parent is ``map`` (its mount is a pose in the room), not ``base_link``."""
     transforms = [_transform(stamp_ns, MAP_FRAME, ODOM_FRAME, 0.0, 0.0, (0.0, 0.0, 0.0, 1.0))]
     seen = set()
     for device in config.devices:
@@ -169,7 +180,14 @@ def mount_transforms(config: Any, stamp_ns: int) -> bytes:
         if device.kind.startswith("sick"):
             q = _quaternion(0.0, 0.0, yaw + math.radians(SCAN_FRAME_YAW_DEG))
         elif device.kind in CAMERA_KINDS:
-            q = _quaternion(-math.pi / 2, 0.0, yaw - math.pi / 2)
+            params = device.params
+            pitch = math.radians(float(params.get("pitch_deg", 0.0)))
+            optical = _quaternion(-math.pi / 2, 0.0, -math.pi / 2)
+            q = _qmul(_quaternion(0.0, pitch, yaw), optical)
+            parent = MAP_FRAME if params.get("fixed_mount") else BODY_FRAME
+            transforms.append(_transform(stamp_ns, parent, device.frame_id, x, y, q,
+                                         float(params.get("camera_height_m", 0.0))))
+            continue
         else:
             q = _quaternion(0.0, 0.0, yaw)
         transforms.append(_transform(stamp_ns, BODY_FRAME, device.frame_id, x, y, q))

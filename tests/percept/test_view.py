@@ -673,3 +673,34 @@ def test_the_layouts_3d_panel_shows_the_cones_rangers_and_robot_cameras_frustums
     for topic in (RANGE_CONES_TOPIC, *rangers, "/camera_left/camera_info",
                   "/camera_right/camera_info"):
         assert topics[topic]["visible"] is True, topic   # CameraInfo is off by default
+
+
+def test_a_fixed_camera_hangs_in_the_room_pitched_and_the_robots_cameras_ride_base_link():
+    import numpy as np
+
+    from percept.config import load_default
+    from percept.foxglove_bridge import TF_MESSAGE, mount_transforms
+
+    tf = messages.deserialize(mount_transforms(load_default(), 1), TF_MESSAGE)
+    by_child = {t.child_frame_id: t for t in tf.transforms}
+
+    def axis(t, v):
+        q = t.transform.rotation
+        x, y, z, w = q.x, q.y, q.z, q.w
+        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        return r @ np.array(v, float)
+
+    wall = by_child["camera_security"]          # mount [0.2, 0.3, 30 deg], 2.2 m, pitch 25 deg
+    assert wall.header.frame_id == "map"
+    assert (wall.transform.translation.x, wall.transform.translation.y,
+            wall.transform.translation.z) == pytest.approx((0.2, 0.3, 2.2))
+    yaw, pitch = math.radians(30.0), math.radians(25.0)
+    looking = [math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), -math.sin(pitch)]
+    assert axis(wall, [0, 0, 1]) == pytest.approx(looking, abs=1e-9)       # optical z: ahead
+    assert axis(wall, [0, 1, 0])[2] < 0                                     # optical y: down
+    left = by_child["camera_left"]
+    assert left.header.frame_id == "base_link" and left.transform.translation.z == \
+        pytest.approx(0.35)
+    assert axis(left, [0, 0, 1]) == pytest.approx([1, 0, 0], abs=1e-9)
