@@ -10,12 +10,11 @@ difference is the workers', not a drop; their drops are printed.
 
 The recording subscribes to the workers' key expressions only (the odometry's two encoder
 kinds, the sonars' ranges, the ground-truth pose, the two workers' outputs): one subscriber
-each. percept's Recorder takes zenoh-python's default callback, a Python thread per
-subscriber, so the bag's order across those key expressions is the threads' scheduling, not
-the link's; a worker with inputs on two of them (the left wheel on can_encoder, the right on
-canopen_encoder; ranges and poses) then sees another interleaving on the replay.
-``--link-order`` records with the recorder's subscribers on Zenoh's network thread instead
-(as the workers queue theirs), to tell that apart from the workers' own determinism.
+each, all queuing from Zenoh's network thread as the workers' do, so the bag keeps the
+link's interleaving of those key expressions. (With zenoh-python's default, a Python thread
+per subscriber, a 60 s run replayed 5,489 of 5,578 odometry messages with the first mismatch
+at message 7 and 549 of 19,200 grid cells different: the left wheel on can_encoder and the
+right on canopen_encoder, the ranges and the poses, interleaved differently on the replay.)
 
     python -m bench.replay [--seconds S] [--rate R] [--json]
 """
@@ -98,24 +97,6 @@ def _stop_workers(workers: dict[str, Any], stop: threading.Event,
         thread.join(timeout=15)
 
 
-def _link_order_recorder(*args: Any, **kwargs: Any) -> Any:
-    """A :class:`Recorder` whose subscribers queue from Zenoh's network thread, as the
-    workers' do (``Callback(indirect=False)``), so its bag keeps the link's interleaving of
-    its key expressions; the shipped one takes zenoh-python's default, a Python thread per
-    subscriber (``--link-order``: to tell the two apart)."""
-    from percept.bag.recorder import Recorder
-
-    class LinkOrderRecorder(Recorder):
-        def start(self) -> None:
-            self.started_ns = time.time_ns()
-            self._thread.start()
-            handler = zenoh.handlers.Callback(self._on_sample, indirect=False)
-            self._subscribers = [self.session.declare_subscriber(k, handler)
-                                 for k in self.keyexprs]
-
-    return LinkOrderRecorder(*args, **kwargs)
-
-
 def _matches(keyexprs: list[str], key: str) -> bool:
     return any(zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key)) for k in keyexprs)
 
@@ -131,7 +112,7 @@ def _outputs(bag: Path, prefix: str) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-def live(tmp: Path, seconds: float, link_order: bool = False) -> dict[str, Any]:
+def live(tmp: Path, seconds: float) -> dict[str, Any]:
     """The robot for ``seconds`` (from its first recorded input) with the two workers and the
     recorder on one hub session the daemon connects to."""
     from bus.session import open_session
@@ -145,8 +126,7 @@ def live(tmp: Path, seconds: float, link_order: bool = False) -> dict[str, Any]:
     workers, stop, threads = _start_workers(hub, config)
     inputs = sorted({k for w in workers.values() for k in w.inputs()})
     outputs = [f"{w.base_key}/**" for w in workers.values()]
-    recorder = (_link_order_recorder if link_order else Recorder)(
-        hub, tmp / "live", inputs + outputs, prefix)
+    recorder = Recorder(hub, tmp / "live", inputs + outputs, prefix)
     recorder.start()
     daemon = robot_daemon(_config(f"tcp/127.0.0.1:{free_port()}", (hub_endpoint,)))
     started = time.monotonic()
@@ -225,10 +205,10 @@ def _first_mismatch(a: list, b: list) -> int | None:
     return None if len(a) == len(b) else min(len(a), len(b))
 
 
-def run(seconds: float, rate: float, link_order: bool = False) -> dict[str, Any]:
+def run(seconds: float, rate: float) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="percept-replay-") as tmp_name:
         tmp = Path(tmp_name)
-        rec = live(tmp, seconds, link_order)
+        rec = live(tmp, seconds)
         rep = replay(tmp, rec, rate)
     prefix = rec["config"].bus.prefix
     odom_key = f"{prefix}/processing/{ODOMETRY}/odom"
@@ -241,7 +221,7 @@ def run(seconds: float, rate: float, link_order: bool = False) -> dict[str, Any]
     replay_grid = rep["workers"][SONAR_MAP].grid.logodds
     differ = live_grid != replay_grid
     return {
-        "seconds": seconds, "rate": rate, "link_order": link_order,
+        "seconds": seconds, "rate": rate,
         "recorded": rec["recorded"], "recorded_inputs": rec["recorded_inputs"],
         "recorded_outputs": rec["recorded"] - rec["recorded_inputs"],
         "recorder_dropped": rec["recorder_dropped"], "played": rep["played"],
@@ -275,19 +255,15 @@ def main() -> None:
                         help="live run recorded [s] (default %(default)s)")
     parser.add_argument("--rate", type=float, default=1.0,
                         help="replay speed factor (default %(default)s)")
-    parser.add_argument("--link-order", action="store_true",
-                        help="record with subscribers queuing from Zenoh's network thread "
-                             "(as the workers do) instead of percept record's own")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    r = run(args.seconds, args.rate, args.link_order)
+    r = run(args.seconds, args.rate)
     if args.json:
         print(json.dumps(r))
         return
     print(f"replay of the built-in robot: {r['seconds']:.0f} s live (odometry and sonar_map "
           f"workers, recorder on their session), replayed at rate {r['rate']:g} to fresh "
-          "workers; recorder: " + ("subscribers on Zenoh's network thread (--link-order)"
-                                   if r["link_order"] else "percept record's"))
+          "workers")
     print(f"messages recorded: {r['recorded']} ({r['recorded_inputs']} worker inputs, "
           f"{r['recorded_outputs']} worker outputs); recorder drops {r['recorder_dropped']}; "
           f"played {r['played']}")

@@ -162,8 +162,10 @@ class Player:
         return sorted(self._publishers)
 
     def matched(self) -> bool:
-        """Whether some subscriber matches one of the keys played."""
-        return any(s.publisher.matching_status.matching for s in self._publishers.values())
+        """Whether some subscriber matches one of the keys played, a percept key or (with
+        [ros2] on) a ROS topic's."""
+        return (any(s.publisher.matching_status.matching for s in self._publishers.values())
+                or any(publisher.matching for publisher, _ in self._ros.values()))
 
     # --- playing ---------------------------------------------------------------------
     def _messages(self) -> Iterator[tuple[_Stream, Any]]:

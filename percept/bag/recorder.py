@@ -160,7 +160,11 @@ class Recorder:
         if self.split:
             self.outdir.mkdir(parents=True)
         self._thread.start()
-        self._subscribers = [self.session.declare_subscriber(k, self._on_sample)
+        # on Zenoh's network thread, not a Python thread per subscriber: samples of several
+        # key expressions go in the bag in the order the link delivered them (as a worker
+        # queues them), so a replay interleaves them as they came live
+        handler = zenoh.handlers.Callback(self._on_sample, indirect=False)
+        self._subscribers = [self.session.declare_subscriber(k, handler)
                              for k in self.keyexprs]
 
     def stop(self) -> None:
