@@ -18,6 +18,7 @@ from bench import (  # noqa: E402
     latency,
     processing,
     record,
+    replay,
     robot,
     sick,
     stereo,
@@ -38,6 +39,7 @@ def main() -> None:
                          ("camera twin rendering", camera_render),
                          ("timing figures the tests no longer assert", timing_figures),
                          ("percept record", record),
+                         ("replay against the live run", replay),
                          ("the whole robot", robot)):
         print(f"== {name} ==", flush=True)
         module.main()
