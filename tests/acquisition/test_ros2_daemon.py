@@ -152,12 +152,13 @@ def test_status_lists_the_ros_subscribers_of_each_topic(tmp_path, daemon_and_cli
             return topics["/sonar_front/range"]["subscribers"]
 
         wait_for(lambda: subscribers() == ["/_ros2cli_1234"], 10, "the subscriber's token")
+        wait_for(lambda: daemon.ros2_graph.ignored >= 1, 10, "the junk key")
         status = daemon.status()
         assert status["ros2"]["node"] == "percept"
         assert any(t["topic"] == "/diagnostics" and t["alive"] for t in status["ros2"]["topics"])
         text = "\n".join(format_status(status))
         assert "/sonar_front/range <- /_ros2cli_1234" in text
-        assert daemon.ros2_graph.ignored >= 1           # the junk key, counted and left out
+        assert all(t.node != "junk" for t in daemon.ros2_graph.entities())   # left out
     finally:
         for token in tokens:
             token.undeclare()
