@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 
-from tests.conftest import wait_for
+from tests.conftest import free_port, wait_for
 
 
 def status_answered(session, key) -> bool:
@@ -26,3 +27,37 @@ def settled(worker) -> bool:
     """Every input the worker received has been handled (or counted as bad)."""
     c = worker.counters
     return c["received"] == c["processed"] + c["undecodable"] + c["errors"]
+
+
+@contextlib.contextmanager
+def live_rig(tmp_path, config, hub_endpoint: str, devices: list, speed_m_s: float, worker):
+    """The live half of a replay test: ``worker`` and a recorder of ``<prefix>/**`` (into
+    ``tmp_path / "live"``) on one hub session, subscribed before a daemon of ``devices``
+    (twins, connected to the hub) starts, so both get every input from the first. Yields
+    the recorder; on exit stops the daemon, lets the worker finish its inputs, stops it and
+    the recorder (the bag closed) and the hub."""
+    from acquisition.config import parse as parse_daemon
+    from bus.session import open_session
+    from percept.bag.recorder import Recorder
+    from percept.robot import robot_daemon
+
+    prefix = config.bus.prefix
+    hub = open_session(config.bus)
+    _, stop, thread = run_on(hub, worker, prefix)
+    recorder = Recorder(hub, tmp_path / "live", [f"{prefix}/**"], prefix)
+    recorder.start()
+    daemon = robot_daemon(parse_daemon({
+        "bus": {"prefix": prefix, "listen": [f"tcp/127.0.0.1:{free_port()}"],
+                "connect": [hub_endpoint]},
+        "sim": {"link_dir": str(tmp_path / "links"), "speed_m_s": speed_m_s},
+        "device": devices}, str(tmp_path / "inline.toml")))
+    daemon.start()
+    try:
+        yield recorder
+    finally:
+        daemon.shutdown()
+        wait_for(lambda: settled(worker), 10, "the worker to finish its inputs")
+        stop.set()
+        thread.join(timeout=10)
+        recorder.stop()
+        hub.close()

@@ -24,17 +24,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from acquisition.config import parse as parse_daemon
 from bus import messages
 from bus.session import open_session
 from percept.bag.player import Player
 from percept.bag.recorder import Recorder
 from percept.config import parse
-from percept.robot import robot_daemon
 from processing.runner import find_worker
 from processing.workers.sonar_map import SonarMapWorker
 from tests.conftest import free_port, wait_for
-from tests.percept.replay_helpers import run_on, settled
+from tests.percept.replay_helpers import live_rig, run_on, settled
 
 # front and front_left face 30 degrees apart: within the worker's cross-talk angle, so the
 # (stamp-driven) cross-talk filter is exercised too
@@ -116,29 +114,12 @@ def test_sonar_map_on_a_replay_matches_the_live_map(tmp_path):
     hub_endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = parse({"bus": {"prefix": prefix, "listen": [hub_endpoint]},
                     "device": DEVICES, "worker": [MAP]}, "inline")
-    # the worker and the recorder share one session, subscribed before the daemon starts:
-    # both get every range and pose, from the first
-    hub = open_session(config.bus)
-    worker, stop, thread = _map_run(hub, config)
-    recorder = Recorder(hub, tmp_path / "live", [f"{prefix}/**"], prefix)
-    recorder.start()
-    daemon = robot_daemon(parse_daemon({
-        "bus": {"prefix": prefix, "listen": [f"tcp/127.0.0.1:{free_port()}"],
-                "connect": [hub_endpoint]},
-        "sim": {"link_dir": str(tmp_path / "links"), "speed_m_s": 0.4},
-        "device": DEVICES}, str(tmp_path / "inline.toml")))
-    daemon.start()
+    spec = find_worker(config.workers, "map")
+    worker = _observed(SonarMapWorker(config, spec))
     span = _PoseSpan(worker)
-    try:
+    with live_rig(tmp_path, config, hub_endpoint, DEVICES, 0.4, worker) as recorder:
         wait_for(lambda: span() >= RECORD_S and worker.verdicts.get("mapped", 0) >= 50, 60,
                  f"{RECORD_S} s of ground truth and 50 mapped readings")
-    finally:
-        daemon.shutdown()
-        wait_for(lambda: settled(worker), 10, "the worker to finish its inputs")
-        stop.set()
-        thread.join(timeout=10)
-        recorder.stop()
-        hub.close()
     assert recorder.dropped == 0 and worker.counters["dropped"] == 0
     inputs = {k: s.messages for k, s in recorder.streams.items()
               if k == pose_key or k.endswith("/range")}

@@ -3,16 +3,14 @@ live from the recorded wheel encoders."""
 
 from __future__ import annotations
 
-from acquisition.config import parse as parse_daemon
 from bus.session import open_session
 from percept.bag.player import Player
 from percept.bag.recorder import Recorder
 from percept.config import parse
-from percept.robot import robot_daemon
 from processing.runner import find_worker
 from processing.workers.odometry import OdometryWorker
 from tests.conftest import free_port, wait_for
-from tests.percept.replay_helpers import run_on, settled
+from tests.percept.replay_helpers import live_rig, run_on, settled
 
 LEFT = {"name": "left", "kind": "can_encoder", "interface": "virtual", "can_id": 0x181,
         "code": "quadrature", "lines_per_rev": 1024, "counter_bits": 16, "wheel": "left",
@@ -37,29 +35,11 @@ def test_odometry_on_a_replay_equals_the_live_odometry(tmp_path):
     hub_endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = parse({"bus": {"prefix": prefix, "listen": [hub_endpoint]},
                     "worker": [ODOMETRY]}, "inline")
-    # the worker and the recorder share one session, subscribed before the daemon starts:
-    # every joint state reaches both, from the first
-    hub = open_session(config.bus)
-    worker, stop, thread = _odometry_run(hub, config)
-    recorder = Recorder(hub, tmp_path / "live", [f"{prefix}/**"], prefix)
-    recorder.start()
-    daemon = robot_daemon(parse_daemon({
-        "bus": {"prefix": prefix, "listen": [f"tcp/127.0.0.1:{free_port()}"],
-                "connect": [hub_endpoint]},
-        "sim": {"link_dir": str(tmp_path / "links"), "speed_m_s": 0.5},
-        "device": [LEFT, RIGHT]}, str(tmp_path / "inline.toml")))
-    daemon.start()
-    try:
-        odom_key = f"{prefix}/processing/odo/odom"
+    odom_key = f"{prefix}/processing/odo/odom"
+    worker = OdometryWorker(config, find_worker(config.workers, "odo"))
+    with live_rig(tmp_path, config, hub_endpoint, [LEFT, RIGHT], 0.5, worker) as recorder:
         wait_for(lambda: odom_key in recorder.streams
                  and recorder.streams[odom_key].messages >= 200, 60, "200 live odometry steps")
-    finally:
-        daemon.shutdown()
-        wait_for(lambda: settled(worker), 10, "the worker to finish its inputs")
-        stop.set()
-        thread.join(timeout=10)
-        recorder.stop()
-        hub.close()
     live = recorder.streams[odom_key]
     assert recorder.dropped == 0 and worker.counters["dropped"] == 0
 
