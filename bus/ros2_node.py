@@ -28,9 +28,12 @@ import zenoh
 from bus import attachment, messages, ros2
 from bus.ros2 import QoS, Ros2Config
 
-__all__ = ["STREAM_QOS", "Ros2Node", "Ros2Publisher"]
+__all__ = ["REPLAY_QOS", "STREAM_QOS", "Ros2Node", "Ros2Publisher"]
 
 STREAM_QOS = QoS(ros2.RELIABLE, ros2.VOLATILE, ros2.KEEP_LAST, 1)
+# a replay waits for a slow subscriber rather than drop (percept play): KEEP_ALL, which
+# rmw_zenoh, like us, publishes with congestion control BLOCK
+REPLAY_QOS = QoS(ros2.RELIABLE, ros2.VOLATILE, ros2.KEEP_ALL, ros2.DEFAULT_DEPTH)
 
 
 class Ros2Publisher:
@@ -52,9 +55,13 @@ class Ros2Publisher:
         self.failures = 0
         self._token: Any = None
         self._lock = threading.Lock()
+        # as rmw_zenoh maps QoS (rmw_publisher_data.cpp): BLOCK only for RELIABLE + KEEP_ALL
+        blocking = qos.reliability == ros2.RELIABLE and qos.history == ros2.KEEP_ALL
         self._publisher = node.session.declare_publisher(
             self.key, encoding=messages.encoding(msgtype),
-            congestion_control=zenoh.CongestionControl.DROP, priority=priority, express=express)
+            congestion_control=(zenoh.CongestionControl.BLOCK if blocking
+                                else zenoh.CongestionControl.DROP),
+            priority=priority, express=express)
         self.matching = False
         self._listener = self._publisher.declare_matching_listener(self._on_matching)
         self.matching = self._publisher.matching_status.matching

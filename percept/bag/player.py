@@ -28,7 +28,7 @@ import zenoh
 
 from bus import attachment, messages
 from bus.ros2 import Ros2Config
-from bus.ros2_node import Ros2Node, Ros2Publisher
+from bus.ros2_node import REPLAY_QOS, Ros2Node, Ros2Publisher
 from percept.bag.topics import ros_topic
 from percept.bag.writer import BagError
 
@@ -150,7 +150,7 @@ class Player:
             topic = ros_topic(key, self.prefix, self.ros2)
             if topic is not None:
                 if topic not in self._ros:
-                    mirror = self.node.publisher(topic, msgtype)
+                    mirror = self.node.publisher(topic, msgtype, REPLAY_QOS)
                     mirror.set_alive(True)
                     self._ros[topic] = (mirror, [0])
                 stream.mirror = self._ros[topic][0]

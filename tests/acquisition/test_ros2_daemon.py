@@ -253,3 +253,20 @@ def test_the_daemon_joins_a_ros_system_through_its_router(tmp_path, daemon_and_c
         if peer is not None:
             peer.close()
         router.close()
+
+
+def test_congestion_control_follows_the_declared_qos_as_rmw_zenoh_maps_it(tmp_path,
+                                                                          daemon_and_client):
+    from bus.ros2_node import REPLAY_QOS, STREAM_QOS, Ros2Node
+
+    cfg = config(tmp_path, SONAR)
+    _, client = daemon_and_client(cfg)
+    node = Ros2Node(client, cfg.bus.ros2, "percept_test")
+    try:
+        stream = node.publisher("/a/stream", messages.RANGE, STREAM_QOS)
+        replay = node.publisher("/a/replay", messages.RANGE, REPLAY_QOS)
+        assert stream._publisher.congestion_control == zenoh.CongestionControl.DROP
+        assert replay._publisher.congestion_control == zenoh.CongestionControl.BLOCK
+        assert replay.token_key.endswith("/::2,:,:,:,,")
+    finally:
+        node.close()

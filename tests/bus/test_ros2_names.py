@@ -63,6 +63,7 @@ def test_attachment_of_the_golden_publisher():
     (ros2.QoS(ros2.BEST_EFFORT, ros2.VOLATILE, ros2.KEEP_LAST, 5), "2::,5:,:,:,,"),  # sensor data
     (ros2.QoS(ros2.RELIABLE, ros2.TRANSIENT_LOCAL, ros2.KEEP_LAST, 1), ":1:,1:,:,:,,"),
     (ros2.QoS(), "::,:,:,:,,"),                                                    # all defaults
+    (ros2.QoS(ros2.RELIABLE, ros2.VOLATILE, ros2.KEEP_ALL), "::2,:,:,:,,"),        # a replay's
 ])
 def test_qos_strings_as_rmw_zenoh_prints_them(qos, text):
     assert qos.encode() == text

@@ -102,9 +102,10 @@ def _check_graph(entities, zid: str):
     assert (entity.zid, entity.node_id, entity.node) == (zid, node.node_id, "percept")
     assert entity.entity_id != node.entity_id
     assert topics["/diagnostics"].type_name == "diagnostic_msgs::msg::dds_::DiagnosticArray_"
+    # a replay waits for a slow subscriber: KEEP_ALL, published as rmw_zenoh does it (BLOCK)
     qos = ros2.parse_qos(entity.qos)
     assert (qos.reliability, qos.durability, qos.history) == (
-        ros2.RELIABLE, ros2.VOLATILE, ros2.KEEP_LAST)
+        ros2.RELIABLE, ros2.VOLATILE, ros2.KEEP_ALL)
     return entity, topics["/diagnostics"]
 
 
