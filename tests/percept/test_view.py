@@ -155,8 +155,16 @@ def schema_typestore(channel: dict) -> Any:
     return store
 
 
+_STORES: dict[tuple[str, str], Any] = {}
+
+
 def decode(channel: dict, payload: bytes) -> Any:
-    return schema_typestore(channel).deserialize_cdr(payload, channel["schemaName"])
+    """``payload`` decoded with a typestore made from the channel's schema alone (one per
+    schema: tests poll their received messages)."""
+    key = (channel["schemaName"], channel["schema"])
+    if key not in _STORES:
+        _STORES[key] = schema_typestore(channel)
+    return _STORES[key].deserialize_cdr(payload, channel["schemaName"])
 
 
 def yaw_of(q: Any) -> float:
