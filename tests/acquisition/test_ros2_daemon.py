@@ -31,7 +31,13 @@ def test_a_range_stream_is_a_ros_topic_with_its_graph(tmp_path, daemon_and_clien
     cfg = config(tmp_path, SONAR)
     daemon, client = daemon_and_client(cfg)
     wait_for(lambda: daemon.devices["sonar_front"].state == "STREAMING", 15, "streaming")
-    entities = graph(client)
+
+    def both_topics():      # the state changes just before the topic's token is declared
+        found = graph(client)
+        mp = {e.topic for e in found if e.kind == "MP"}
+        return found if {"/sonar_front/range", "/diagnostics"} <= mp else None
+
+    entities = wait_for(both_topics, 15, "the topics' tokens")
     nodes = [e for e in entities if e.kind == "NN"]
     assert [(n.node, n.namespace) for n in nodes] == [("percept", "/")]
     node = nodes[0]

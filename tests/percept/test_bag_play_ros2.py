@@ -79,10 +79,11 @@ def _ros2_config(tmp_path: Path, prefix: str) -> Path:
 
 
 def _entities(client, zid: str | None = None):
-    """The graph's node and publisher tokens of one zid (any, with None), once the range
-    topic's MP token is there."""
+    """The graph's node and publisher tokens of one zid (any, with None), once the node's
+    token and both topics' MP tokens are there (tokens arrive in no promised order)."""
     entities = [e for e in graph(client) if zid is None or e.zid == zid]
-    if not any(e.kind == "MP" and e.topic == TOPIC for e in entities):
+    topics = {e.topic for e in entities if e.kind == "MP"}
+    if not ({TOPIC, "/diagnostics"} <= topics and any(e.kind == "NN" for e in entities)):
         return None
     return entities
 

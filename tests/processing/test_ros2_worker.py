@@ -35,7 +35,12 @@ def test_a_worker_reads_a_ros_topic_and_publishes_its_own(tmp_path):
         wait_for(lambda: worker.counters["published"] >= 3, 20, "filtered ranges")
         assert worker.counters["undecodable"] == 0
         assert "sonar_front" in worker.filters            # the topic's device part
-        entities = graph(client)
+        def worker_graph():   # the worker's tokens reach the router in their own time
+            found = graph(client)
+            return found if any(e.kind == "MP" and e.node == "percept_filter"
+                                for e in found) else None
+
+        entities = wait_for(worker_graph, 15, "the worker's tokens")
         nodes = {e.node for e in entities if e.kind == "NN"}
         assert nodes == {"percept", "percept_filter"}
         outputs = {e.topic: e for e in entities if e.kind == "MP" and e.node == "percept_filter"}
