@@ -15,6 +15,8 @@ import numpy as np
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
+from bus.ros2 import msgtype_of_key
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 # percept's own types, for results no standard ROS message carries. Registered like any
@@ -254,8 +256,6 @@ def msgtype_of(enc: zenoh.Encoding, key: str = "") -> str | None:
     if text.startswith(prefix) and text[len(prefix):] in TYPESTORE.types:
         return text[len(prefix):]
     if key:
-        from bus.ros2 import msgtype_of_key
-
         msgtype = msgtype_of_key(key)
         if msgtype in TYPESTORE.types:
             return msgtype
