@@ -13,6 +13,7 @@ import zenoh
 
 from acquisition.device_config import DeviceConfig
 from acquisition.kind import DeviceKind
+from acquisition.miss_counter import MissCounter
 from bus import messages
 from bus.ros2_node import Ros2Node
 from bus.session import Presence, StreamPublisher
@@ -98,13 +99,12 @@ class DeviceRuntime:
         self.rate = RateMeter()
         self.published = 0
         self.missed = 0
-        self._missed_floor = 0       # misses of an outage are never paid back
+        self._misses = MissCounter(self.period_s, OUTAGE_S)
         self.reconnects = 0          # times the device streamed again after a loss
         self.ever_streamed = False
         self.streamed_since_open = False
         self.last_error = ""
         self.last_measurement_ns: int | None = None
-        self._last_receive_ns: int | None = None
         self.last_value: Any = None
         self.port = ""
         self.session_stats: Callable[[], ChannelStats] = ChannelStats
@@ -130,20 +130,10 @@ class DeviceRuntime:
         """A measurement arrived: publish its messages and update the counters."""
         with self.lock:
             # Missed = readings the device's period says should have come and did not,
-            # across stalls and reconnects too (the gap is measured from the last reading
-            # ever received, not from the last reopen).
-            # A transport that batches (USB frames, a stalled host) delivers late frames then
-            # early ones: an early arrival (under half a period) pays back one counted miss.
-            previous = self._last_receive_ns
-            if previous is not None and self.period_s > 0:
-                gap = (receive_ns - previous) / 1e9
-                if gap > 1.5 * self.period_s:
-                    self.missed += max(0, round(gap / self.period_s) - 1)
-                    if gap > OUTAGE_S:
-                        self._missed_floor = self.missed   # an outage: those are gone
-                elif gap < 0.5 * self.period_s and self.missed > self._missed_floor:
-                    self.missed -= 1
-            self._last_receive_ns = receive_ns
+            # across stalls and reconnects too (gaps are measured from the last reading ever
+            # received, not from the last reopen); late readings that catch up are not missed.
+            self._misses.arrival(receive_ns)
+            self.missed = self._misses.missed
             self.last_measurement_ns = receive_ns
             self.last_value = value
             self.rate.add(receive_ns)
