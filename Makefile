@@ -25,7 +25,7 @@ lint: $(STAMP)
 
 test: $(STAMP) $(NODE_STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest
+	$(PY) -m pytest -n 2
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py

@@ -9,8 +9,8 @@ the span as a whole, ``round(span / period) - gaps``, so a late reading followed
 one (31 ms, then 9 ms at 20 ms) counts none, a real loss (40 ms, then 20 ms) counts one, and a
 stall whose readings come in a burst after it counts none once the burst is in. The span
 closes when it counts no miss and a gap is not late again, or after ``SPAN_GAPS`` gaps plus
-two for each miss its first gap counted (a burst takes one gap per reading held back). A gap longer than ``outage_s`` is an outage: its misses
-are gone and never paid back.
+two for each miss its first gap counted (a burst takes one gap per reading held back). A gap
+longer than ``outage_s`` is an outage: its misses are gone and never paid back.
 
 Decided here (the reference is silent): misses are judged against the period the config
 implies, so a device a few per cent slower than its datasheet rate counts a miss now and
