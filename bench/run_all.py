@@ -25,6 +25,7 @@ from bench import (  # noqa: E402
     timing_figures,
     video,
     vision,
+    worker_cost,
 )
 
 
@@ -40,6 +41,7 @@ def main() -> None:
                          ("timing figures the tests no longer assert", timing_figures),
                          ("percept record", record),
                          ("replay against the live run", replay),
+                         ("a worker's cost per message", worker_cost),
                          ("the whole robot", robot)):
         print(f"== {name} ==", flush=True)
         module.main()
