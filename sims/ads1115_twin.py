@@ -4,13 +4,7 @@
 call is one transaction, turned into the messages a real adapter puts on the wire (a pointer
 write, then a read after a repeated start) and handed to the device at that address when the
 message's last bit has crossed the wire at ``clock_hz`` (100 kHz by default, the Raspberry
-Pi's; 9 bits per byte plus START, repeated START and STOP; 0 = no wire time). A write that a
-read follows in the same transaction (the pointer write before a register read) is handed
-over at once and the transaction sleeps once, to the read's last bit [decided here]: the
-master observes nothing before then, so the timing it sees is the same, with one wake-up
-fewer (the PSD head's 200 conversions a second cost 400 fewer wake-ups in the daemon); a
-device whose write starts something timed would see it start up to the read's wire time
-early. SMBus
+Pi's; 9 bits per byte plus START, repeated START and STOP; 0 = no wire time). SMBus
 word transfers send the **low byte first**, as the SMBus specification defines, so a driver
 that reads the ADS1115's big-endian registers with ``read_word_data`` sees them swapped, as it
 would on hardware. An address nobody answers raises ``OSError(EREMOTEIO)``: that is what the
@@ -301,8 +295,7 @@ class FakeSMBus(PublishedOwner):
                 raise OSError(errno.ENODEV, "I2C adapter removed")
             adapter.transactions += 1
             results: list[bytes | None] = []
-            last = len(plan) - 1
-            for index, (address, what) in enumerate(plan):
+            for address, what in plan:
                 length = what if isinstance(what, int) else len(what)
                 general_call = address == GENERAL_CALL and not isinstance(what, int)
                 if adapter.pending_nacks > 0 or (address not in adapter.devices
@@ -312,9 +305,7 @@ class FakeSMBus(PublishedOwner):
                     code = adapter.nack_errno
                     raise OSError(code, f"{errno.errorcode[code]}: no ACK from {address:#04x}")
                 bits += 10 + 9 * length                         # address + data, Sr or STOP
-                read_follows = index < last and isinstance(plan[index + 1][1], int)
-                if isinstance(what, int) or not read_follows:
-                    self._pace(started, bits)   # a write a read follows: paced with the read
+                self._pace(started, bits)
                 if isinstance(what, int):
                     data = bytes(adapter.devices[address].i2c_read(what))
                     adapter.transcript.append(I2CMessage(address, True, data))

@@ -64,26 +64,6 @@ def os_idle(bus: FakeSMBus) -> bool:
     return bool(read_register(bus, CONFIG) & codec.OS_BIT)
 
 
-def test_a_register_read_sleeps_once_to_its_last_bit(monkeypatch, pins):
-    # pointer write + repeated start + 2-byte read at 100 kHz: START, address and pointer
-    # (1 + 10 + 9 bits), Sr, address and two bytes (10 + 18): 48 bits = 480 us, one sleep
-    # (the pointer write is handed over at once: the master sees nothing before the read);
-    # a config write is its own transaction: one sleep to its STOP (1 + 10 + 27 bits)
-    import sims.ads1115_twin as twin
-
-    deadlines: list[int] = []
-    monkeypatch.setattr(twin, "wait_until_ns", deadlines.append)
-    clock = ManualClock()
-    monkeypatch.setattr(twin.time, "monotonic_ns", clock)
-    with FakeSMBus(clock_hz=100_000) as bus:
-        bus.attach(ADDR, EmulatedAds1115(pins, clock=clock))
-        write_config(bus, start_word())
-        assert deadlines == [clock.now_ns + 380_000]
-        deadlines.clear()
-        read_register(bus, CONFIG)
-        assert deadlines == [clock.now_ns + 480_000]
-
-
 def test_registers_after_reset(bus, pins):
     bus.attach(ADDR, EmulatedAds1115(pins))
     assert read_register(bus, codec.REG_CONFIG) == 0x8583
