@@ -405,6 +405,12 @@ def _add_listen(parser: argparse.ArgumentParser, tool: bool = True) -> None:
                               "tcp/127.0.0.1:7448"))
 
 
+def _add_connect(parser: argparse.ArgumentParser) -> None:
+    """``--config`` and ``--listen`` of a command that connects to a running daemon."""
+    parser.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
+    _add_listen(parser)
+
+
 def _add_verbose(parser: argparse.ArgumentParser, suppress: bool) -> None:
     # on the main parser and on each command (`percept run -v`); a command's copy defaults
     # to SUPPRESS so it does not reset a -v given before the command
@@ -469,21 +475,19 @@ flagged on the next sample's line: 'GAP 3 missing' (--json: "gap": 3).""")
     echo.add_argument("--timeout", type=float, metavar="S",
                       help="give up after S seconds (default: wait for the daemon and print "
                            "until interrupted)")
-    echo.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
-    _add_listen(echo)
+    _add_connect(echo)
     echo.set_defaults(func=cmd_echo)
 
     status = _command(sub, "status", "ask the running daemon for every device's state", """\
 Ask the running daemon for every device's state: connected, measured and nominal rate,
 frames good and bad, drops, reconnects, age of the last measurement, last error.""")
-    status.add_argument("--config", metavar="FILE", help=CONNECT_CONFIG_HELP)
     status.add_argument("--json", action="store_true",
                         help="print the daemon's reply as JSON (every field, e.g. rate_hz and "
                              "nominal_hz) instead of the table")
     status.add_argument("--timeout", type=float, default=3.0, metavar="S",
                         help="seconds to wait for the daemon to connect and answer "
                              "(default: %(default)s)")
-    _add_listen(status)
+    _add_connect(status)
     status.set_defaults(func=cmd_status)
 
     worker = _command(sub, "worker", "run a processing worker on the bus", """\
@@ -499,10 +503,10 @@ Run one processing worker as a Zenoh client of the daemon. SIGHUP re-reads the c
 
     from percept.commands import register_all  # record, play, view, list, hz, ...
 
-    register_all(sub, SimpleNamespace(command=_command, add_listen=_add_listen, load=_load,
+    register_all(sub, SimpleNamespace(command=_command, add_listen=_add_listen,
+                                      add_connect=_add_connect, load=_load,
                                       install_signals=_install_signals,
-                                      CONFIG_HELP=CONFIG_HELP,
-                                      CONNECT_CONFIG_HELP=CONNECT_CONFIG_HELP))
+                                      CONFIG_HELP=CONFIG_HELP))
     return parser
 
 

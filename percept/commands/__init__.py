@@ -2,8 +2,9 @@
 
 Every module here with a ``register(sub, tools)`` function is a ``percept`` command:
 ``register`` adds its parser to ``sub`` (the CLI's subparsers) with ``tools.command(sub,
-name, summary, description)``, gives it ``--config`` (``tools.CONNECT_CONFIG_HELP``) and
-``tools.add_listen(parser)`` where it talks to a daemon, and sets ``func``: a function of the
+name, summary, description)``, gives it ``--config`` and ``--listen`` with
+``tools.add_connect(parser)`` where it talks to a daemon (``tools.add_listen(parser,
+tool=False)`` where it stands in for one), and sets ``func``: a function of the
 parsed arguments returning the exit status (0 success, 1 runtime failure, 2 bad command line
 or config), which loads the config with ``tools.load(args.config, args.listen)`` and may
 install ``tools.install_signals(stop_event)`` for SIGINT/SIGTERM. Modules are found by

@@ -186,6 +186,5 @@ and those missing (gaps in the sequence numbers of the attachments).""")
     parser.add_argument("--timeout", type=float, metavar="S",
                         help="give up connecting, and stop, after S seconds (default: wait "
                              "for the daemon and report until interrupted)")
-    parser.add_argument("--config", metavar="FILE", help=tools.CONNECT_CONFIG_HELP)
-    tools.add_listen(parser)
+    tools.add_connect(parser)
     parser.set_defaults(func=lambda args: cmd_hz(args, tools))

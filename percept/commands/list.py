@@ -147,6 +147,5 @@ id (the attachment's GID); then the queryables and liveliness tokens that answer
                              "(default: %(default)s)")
     parser.add_argument("--json", action="store_true",
                         help="one JSON object: streams, queryables, liveliness")
-    parser.add_argument("--config", metavar="FILE", help=tools.CONNECT_CONFIG_HELP)
-    tools.add_listen(parser)
+    tools.add_connect(parser)
     parser.set_defaults(func=lambda args: cmd_list(args, tools))

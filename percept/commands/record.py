@@ -49,8 +49,7 @@ def register(sub: Any, tools: Any) -> None:
     parser.add_argument("--timeout", type=float, metavar="S",
                         help="give up after S seconds without reaching the daemon "
                              "(default: wait)")
-    parser.add_argument("--config", metavar="FILE", help=tools.CONNECT_CONFIG_HELP)
-    tools.add_listen(parser)
+    tools.add_connect(parser)
     parser.set_defaults(func=lambda args: cmd_record(args, tools))
 
 

@@ -265,6 +265,5 @@ the units and a scale.""")
     parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, metavar="S",
                         help="seconds to wait for the daemon, then to collect samples (the "
                              "odometry path covers them) (default: %(default)s)")
-    parser.add_argument("--config", metavar="FILE", help=tools.CONNECT_CONFIG_HELP)
-    tools.add_listen(parser)
+    tools.add_connect(parser)
     parser.set_defaults(func=lambda args: cmd_snapshot(args, tools))

@@ -36,8 +36,7 @@ def register(sub: Any, tools: SimpleNamespace) -> None:
     parser.add_argument("--timeout", type=float, default=None, metavar="S",
                         help="give up after S seconds if the daemon cannot be reached "
                              "(default: wait for it)")
-    parser.add_argument("--config", metavar="FILE", help=tools.CONNECT_CONFIG_HELP)
-    tools.add_listen(parser)
+    tools.add_connect(parser)
     parser.set_defaults(func=lambda args: cmd_view(args, tools))
 
 
