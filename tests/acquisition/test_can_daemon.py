@@ -12,13 +12,7 @@ from acquisition.config import ConfigError, parse
 from bus import messages
 from tests.acquisition.conftest import Collector
 from tests.conftest import free_port, wait_for
-
-LEFT = {"name": "left", "kind": "can_encoder", "interface": "virtual", "can_id": 0x181,
-        "code": "quadrature", "lines_per_rev": 1024, "counter_bits": 16, "wheel": "left",
-        "joint": "left_wheel", "twin": True, "period_s": 0.01}
-RIGHT = {"name": "right", "kind": "can_encoder", "interface": "virtual", "can_id": 0x182,
-         "code": "gray", "wheel": "right", "joint": "right_wheel", "twin": True,
-         "period_s": 0.01}
+from tests.encoder_devices import LEFT, RIGHT
 
 
 def config(tmp_path, *devices):

@@ -10,14 +10,9 @@ from percept.config import parse
 from processing.runner import find_worker
 from processing.workers.odometry import OdometryWorker
 from tests.conftest import free_port, wait_for
+from tests.encoder_devices import LEFT, RIGHT
 from tests.percept.replay_helpers import live_rig, run_on, settled
 
-LEFT = {"name": "left", "kind": "can_encoder", "interface": "virtual", "can_id": 0x181,
-        "code": "quadrature", "lines_per_rev": 1024, "counter_bits": 16, "wheel": "left",
-        "joint": "left_wheel", "twin": True, "period_s": 0.01}
-RIGHT = {"name": "right", "kind": "can_encoder", "interface": "virtual", "can_id": 0x182,
-         "code": "gray", "wheel": "right", "joint": "right_wheel", "twin": True,
-         "period_s": 0.01}
 ODOMETRY = {"name": "odo", "kind": "odometry", "counts_per_rev": 4096,
             "counts_per_metre_left": 13038.9, "counts_per_metre_right": 13038.9,
             "wheel_base_m": 0.3}
