@@ -344,10 +344,14 @@ class CameraProducer:
         with self.lock:
             if (self.spec.path != "analog" and self.spec.colour and self.signal_snr_db is None
                     and fmt.fourcc in ("YUYV", "UYVY")):
-                packed = self._fast_colour(self.ideal_sites(t_first, t_second), fmt)
+                ideal = self.ideal_sites(t_first, t_second)
+                packed = self._fast_colour(ideal, fmt)
                 if packed is not None:
                     return packed
-            sites = self.sites(t_first, t_second)
+                # not compiled here: the two steps, from the frame already rendered
+                sites = apply_traits(ideal, self.traits, self.rng)
+            else:
+                sites = self.sites(t_first, t_second)
             if self.spec.path == "analog":
                 return self._analog(sites, fmt)
             return self._fast(sites, fmt)
