@@ -42,6 +42,7 @@ import zenoh
 
 from bus import attachment, messages
 from bus.errors import BusLayerError
+from percept.bag.topics import key_chunks, ros_topic
 
 log = logging.getLogger("percept.view")
 
@@ -97,24 +98,13 @@ def msgdef(msgtype: str) -> str:
 def stream_topic(key: str, prefix: str, ros2: Any) -> str | None:
     """The ROS topic of a percept key, as the ``[ros2]`` mapping names it (device streams
     ``/<ns>/<device>/<stream>``, diagnostics ``/diagnostics``, workers
-    ``/<ns>/processing/<worker>/<stream>``); simulation keys as ``/<ns>/sim/...``. None for a
-    key outside ``prefix`` or one that is no stream (queryables, tokens)."""
-    parts = key.split("/")
-    head = prefix.split("/")
-    if parts[:len(head)] != head:
-        return None
-    rest = parts[len(head):]
-    if len(rest) < 3 or rest[0] == "daemon" or not all(rest):
-        return None
-    if rest[0] in ("processing", "sim"):
+    ``/<ns>/processing/<worker>/<stream>``: :func:`percept.bag.topics.ros_topic`), and
+    simulation keys as ``/<ns>/sim/...``. None for a key outside ``prefix`` or one that is no
+    stream (queryables, tokens)."""
+    rest = key_chunks(key, prefix)
+    if rest is not None and rest[0] == "sim" and len(rest) >= 3:
         return ros2.topic(*rest)
-    if len(rest) != 3:
-        return None
-    if rest[2] == "diagnostics":
-        from bus.ros2 import DIAGNOSTICS_TOPIC
-
-        return DIAGNOSTICS_TOPIC
-    return ros2.topic(rest[1], rest[2])
+    return ros_topic(key, prefix, ros2)
 
 
 def device_streams(config: Any) -> list[Stream]:
@@ -344,6 +334,7 @@ class FoxgloveBridge:
                           else simulated)
         self.clock_ns = clock_ns
         self.prefix = config.bus.prefix
+        self.ground_truth_key = f"{self.prefix}/sim/ground_truth/odom"
         self.ros2 = config.bus.ros2
         self.streams: dict[str, Stream] = {}          # topic -> stream
         self.channels: dict[str, Any] = {}            # topic -> foxglove.Channel
@@ -519,7 +510,7 @@ class FoxgloveBridge:
             self.queue.put(Item(key, sample.payload.to_bytes(), _stamp(sample), None,
                                 str(sample.encoding)))
             return
-        ground_truth = key == f"{self.prefix}/sim/ground_truth/odom"
+        ground_truth = key == self.ground_truth_key
         if topic is None or not (topic in self.subscribed_topics
                                  or (ground_truth and TF_TOPIC in self.subscribed_topics)):
             return                                   # nobody looks: not even copied
@@ -550,7 +541,7 @@ class FoxgloveBridge:
             stream = self._discover(item)
             if stream is None:
                 return
-        if stream.keyexpr == f"{self.prefix}/sim/ground_truth/odom" \
+        if stream.keyexpr == self.ground_truth_key \
                 and TF_TOPIC in self.subscribed_topics:
             self.channels[TF_TOPIC].log(odom_transform(item.payload), log_time=item.stamp_ns)
             self.logged += 1

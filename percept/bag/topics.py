@@ -15,15 +15,24 @@ from __future__ import annotations
 
 from bus.ros2 import DIAGNOSTICS_TOPIC, Ros2Config, topic_of_key
 
-__all__ = ["bag_topic", "ros_topic"]
+__all__ = ["bag_topic", "key_chunks", "ros_topic"]
+
+
+def key_chunks(key: str, prefix: str) -> list[str] | None:
+    """The chunks of ``key`` after ``prefix`` (which may have several chunks, ``a/b``):
+    ``robot/maxbotix/sonar_front/range`` -> ``["maxbotix", "sonar_front", "range"]``; None
+    for a key outside the prefix."""
+    if not key.startswith(prefix + "/"):
+        return None
+    return key[len(prefix) + 1:].split("/")
 
 
 def ros_topic(key: str, prefix: str, ros2: Ros2Config) -> str | None:
     """The ROS 2 topic the daemon mirrors ``key`` on (``/diagnostics`` for a device's
     diagnostics), or None for keys it does not mirror."""
-    if not key.startswith(prefix + "/"):
+    parts = key_chunks(key, prefix)
+    if parts is None:
         return None
-    parts = key[len(prefix) + 1:].split("/")
     if parts[0] == "processing" and len(parts) >= 3:
         return ros2.topic("processing", *parts[1:])
     if parts[0] in ("sim", "daemon") or len(parts) != 3:

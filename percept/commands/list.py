@@ -21,6 +21,7 @@ from types import SimpleNamespace
 from typing import Any
 
 from bus.errors import BusError
+from percept.bag.topics import key_chunks
 from percept.commands.hz import Collector
 
 DEFAULT_TIMEOUT_S = 2.0
@@ -42,16 +43,16 @@ class Row:
 def publisher_of(key: str, prefix: str) -> str:
     """The device or worker a key names: ``<prefix>/<kind>/<device>/...`` -> ``device``,
     ``<prefix>/processing/<worker>/...`` -> ``worker <worker>``; else ``""``."""
-    chunks = key.split("/")
-    if chunks[0] != prefix or len(chunks) < 3:
+    chunks = key_chunks(key, prefix)
+    if chunks is None or len(chunks) < 2:
         return ""
-    if chunks[1] == "processing":
-        return f"worker {chunks[2]}"
-    if chunks[1] == "daemon":
+    if chunks[0] == "processing":
+        return f"worker {chunks[1]}"
+    if chunks[0] == "daemon":
         return "daemon"
-    if chunks[1] == "sim":
+    if chunks[0] == "sim":
         return "simulation"
-    return chunks[2]
+    return chunks[1]
 
 
 def rows(collector: Collector, prefix: str, devices: dict[str, dict[str, Any]],

@@ -56,6 +56,9 @@ def test_publisher_from_the_key():
     assert publisher_of("robot/processing/laser/lidar/walls", "robot") == "worker laser"
     assert publisher_of("robot/sim/ground_truth/odom", "robot") == "simulation"
     assert publisher_of("other/sick_lms/lidar/scan", "robot") == ""
+    # a prefix of several chunks ([bus] allows one)
+    assert publisher_of("fleet/r2/sick_lms/lidar/scan", "fleet/r2") == "lidar"
+    assert publisher_of("fleet/r2/processing/laser/lidar/walls", "fleet/r2") == "worker laser"
 
 
 @pytest.fixture
