@@ -90,11 +90,17 @@ def open_session(bus: BusConfig, as_tool: bool = False, wait_s: float | None = 0
 class StreamPublisher:
     """Publishes one stream's messages with a sequence number from 1 and the attachment;
     with a ``mirror`` (:class:`bus.ros2_node.Ros2Publisher`), each also on its ROS 2 topic,
-    with the same sequence number and stamp."""
+    with the same sequence number and stamp.
+
+    ``congestion_control`` is DROP for acquisition (a slow subscriber never holds a device
+    back; an express sample that finds the link's queue full is dropped after Zenoh's 1 ms
+    wait); BLOCK for a sender that must lose nothing, such as a test's burst."""
 
     def __init__(self, session: zenoh.Session, key: str, msgtype: str,
                  priority: zenoh.Priority = zenoh.Priority.DATA_HIGH,
-                 express: bool = True) -> None:
+                 express: bool = True,
+                 congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.DROP,
+                 ) -> None:
         self.key = key
         self.msgtype = msgtype
         self.gid = attachment.gid_for(key)
@@ -103,7 +109,7 @@ class StreamPublisher:
         self.mirror: Ros2Publisher | None = None
         self._publisher = session.declare_publisher(
             key, encoding=messages.encoding(msgtype),
-            congestion_control=zenoh.CongestionControl.DROP, priority=priority, express=express)
+            congestion_control=congestion_control, priority=priority, express=express)
 
     def publish(self, message: Any, stamp_wall_ns: int) -> int:
         """Serialise and put one message (``bytes``: already CDR, see :mod:`bus.fast_cdr`);

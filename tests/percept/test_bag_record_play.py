@@ -15,6 +15,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import zenoh
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
@@ -80,7 +81,8 @@ def recorded(tmp_path_factory):
         return all(d.state == "STREAMING" for d in daemon.devices.values())
 
     wait_for(streaming, 30, "the devices to stream")
-    fake = StreamPublisher(session, f"{prefix}/maxbotix/fake/range", messages.RANGE)
+    fake = StreamPublisher(session, f"{prefix}/maxbotix/fake/range", messages.RANGE,
+                           congestion_control=zenoh.CongestionControl.BLOCK)  # all 8 arrive
     Range = messages.Range
     for i in range(1, 11):
         if i in (5, 6):

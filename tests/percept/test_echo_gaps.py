@@ -6,6 +6,7 @@ import json
 import threading
 
 import pytest
+import zenoh
 
 from bus import messages
 from bus.session import StreamPublisher, open_session
@@ -33,8 +34,12 @@ def _temperature(value):
 def _echo(config, session, extra, publish):
     """Run echo for 6 samples of ``<prefix>/**`` while ``publish(a, b)`` sends them."""
     prefix = config.bus.prefix
-    a = StreamPublisher(session, f"{prefix}/t/a/temperature", messages.TEMPERATURE)
-    b = StreamPublisher(session, f"{prefix}/t/b/temperature", messages.TEMPERATURE)
+    # BLOCK: the burst of six must all arrive (DROP may lose an express sample when Zenoh's
+    # sender thread is held back by a busy machine and the link's queue is full)
+    a = StreamPublisher(session, f"{prefix}/t/a/temperature", messages.TEMPERATURE,
+                        congestion_control=zenoh.CongestionControl.BLOCK)
+    b = StreamPublisher(session, f"{prefix}/t/b/temperature", messages.TEMPERATURE,
+                        congestion_control=zenoh.CongestionControl.BLOCK)
     args = cli.build_parser().parse_args(["echo", f"{prefix}/t/**", "--count", "6",
                                           "--timeout", "20", "--listen",
                                           config.bus.listen[0], *extra])
