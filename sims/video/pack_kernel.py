@@ -17,10 +17,13 @@ codes bit for bit (no fastmath: the rounding must match numpy's): a colour frame
 built-in robot's left camera in about 0.62 of the two steps' CPU (11.0 against 17.8 ms, and
 18.3 against 29.7 ms with the machine slower, one run each). Order per row (bottom row
 first, for the smear's running sums): PRNU gain, saturation with the column smear, read
-noise (``noise[start + k]`` for the k-th value of the image in C order), the row's defects
-(sites set to their level on every channel), then the pairs by :func:`pack_row`, as
-:func:`kernel` packs them. Both kernels live in this file because numba's cache follows a
-kernel's own source file: a change to the routine they share renews both.
+noise (``noise[start + k]`` for the k-th value of the image in C order), each its own
+branch-free loop over the row, the row's defects (sites set to their level on every
+channel), then the pairs by :func:`pack_row`, as :func:`kernel` packs them. With the traits
+in separate loops and Y coded once per site, the left camera's whole frame (render, traits,
+packing) took 7.2 ms against 9.5 before (best of 8 batches of 15 frames, this VM). Both
+kernels live in this file because numba's cache follows a kernel's own source file: a
+change to the routine they share renews both.
 """
 
 from __future__ import annotations
@@ -29,43 +32,59 @@ import numpy as np
 
 from sims.video.compiled import lazy_kernel
 
-__all__ = ["kernel", "pack_row", "sensor_kernel"]
+__all__ = ["code", "kernel", "pack_row", "sensor_kernel"]
 
 
-def pack_row(out_row, line, index, first, stop, ycc, codes):  # pragma: no cover - compiled
+def code(value):  # pragma: no cover - compiled
+    """One float32 code rounded to nearest (ties to even) and saturated to 0..255."""
+    return np.uint8(min(max(np.rint(value), np.float32(0.0)), np.float32(255.0)))
+
+
+def pack_row(out_row, line, index, first, stop, ycc, luma):  # pragma: no cover - compiled
     """One line: ``out_row`` (2 * width,) uint8 YUYV from ``line`` (sites_h * 3,) float32
-    linear R, G, B of each site in turn; ``codes``: a (4,) float32 scratch. Compiled into the
-    kernels that call it (:func:`sims.video.compiled.lazy_kernel` ``helpers``)."""
+    linear R, G, B of each site in turn; ``luma``: a (sites_h,) uint8 scratch. Y is coded
+    once per site (a sample's Y is its site's: the samples outnumber the sites), Cb and Cr
+    once per pair. Compiled into the kernels that call it
+    (:func:`sims.video.compiled.lazy_kernel` ``helpers``)."""
     width = index.shape[0]
+    sites = line.shape[0] // 3
     half = np.float32(0.5)
     zero = np.float32(0.0)
+    y0, y1, y2, y3 = ycc[0, 0], ycc[0, 1], ycc[0, 2], ycc[0, 3]
+    u0, u1, u2, u3 = ycc[1, 0], ycc[1, 1], ycc[1, 2], ycc[1, 3]
+    v0, v1, v2, v3 = ycc[2, 0], ycc[2, 1], ycc[2, 2], ycc[2, 3]
+    for i in range(sites):
+        luma[i] = code(y0 * line[3 * i] + y1 * line[3 * i + 1] + y2 * line[3 * i + 2] + y3)
+    black = code(y0 * zero + y1 * zero + y2 * zero + y3)
     for k in range(0, width - 1, 2):
         r0 = g0 = b0 = r1 = g1 = b1 = zero
+        ya = yb = black
         if first <= k < stop:
-            q = index[k] * 3
+            site = index[k]
+            q = site * 3
             r0, g0, b0 = line[q], line[q + 1], line[q + 2]
+            ya = luma[site]
         if first <= k + 1 < stop:
-            q = index[k + 1] * 3
+            site = index[k + 1]
+            q = site * 3
             r1, g1, b1 = line[q], line[q + 1], line[q + 2]
+            yb = luma[site]
         mr = half * (r0 + r1)
         mg = half * (g0 + g1)
         mb = half * (b0 + b1)
-        codes[0] = ycc[0, 0] * r0 + ycc[0, 1] * g0 + ycc[0, 2] * b0 + ycc[0, 3]
-        codes[1] = ycc[1, 0] * mr + ycc[1, 1] * mg + ycc[1, 2] * mb + ycc[1, 3]
-        codes[2] = ycc[0, 0] * r1 + ycc[0, 1] * g1 + ycc[0, 2] * b1 + ycc[0, 3]
-        codes[3] = ycc[2, 0] * mr + ycc[2, 1] * mg + ycc[2, 2] * mb + ycc[2, 3]
-        for q in range(4):
-            v = np.rint(codes[q])
-            out_row[2 * k + q] = 0 if v < 0.0 else (255 if v > 255.0 else np.uint8(v))
+        out_row[2 * k] = ya
+        out_row[2 * k + 1] = code(u0 * mr + u1 * mg + u2 * mb + u3)
+        out_row[2 * k + 2] = yb
+        out_row[2 * k + 3] = code(v0 * mr + v1 * mg + v2 * mb + v3)
 
 
 def _sample_yuyv(out, sites, index, first, stop, ycc):  # pragma: no cover - compiled
     """``out`` (rows, 2 * width) uint8 YUYV from ``sites`` (rows, sites_h, 3) float32 linear
     RGB; ``index`` (width,) int64: the site of each sample; ``ycc`` (3, 4) float32: the rows
     Y, Cb, Cr of the affine map from R, G, B to codes."""
-    codes = np.empty(4, np.float32)
+    luma = np.empty(sites.shape[1], np.uint8)
     for r in range(sites.shape[0]):
-        pack_row(out[r], sites[r].reshape(-1), index, first, stop, ycc, codes)
+        pack_row(out[r], sites[r].reshape(-1), index, first, stop, ycc, luma)
 
 
 def _signature(numba):  # noqa: ANN001, ANN202 - numba's types
@@ -76,7 +95,7 @@ def _signature(numba):  # noqa: ANN001, ANN202 - numba's types
 
 
 kernel = lazy_kernel(_sample_yuyv, _signature, "the fast path's YUYV packing",
-                     helpers=(pack_row,))
+                     helpers=(code, pack_row))
 
 
 def _expose_yuyv(out, image, gain, smear, fraction, sigma, noise, start, defect_rows,
@@ -84,33 +103,47 @@ def _expose_yuyv(out, image, gain, smear, fraction, sigma, noise, start, defect_
                  ycc):  # pragma: no cover - compiled
     """``out`` (rows, 2 * width) uint8 YUYV from ``image`` (rows, cols, 3) float32 linear
     RGB. ``gain`` (rows, cols): PRNU (0 x 0: none); ``defect_*``: sites sorted by row;
-    ``index`` (width,): the site of each sample; ``ycc`` (3, 4): Y, Cb, Cr rows."""
+    ``index`` (width,): the site of each sample; ``ycc`` (3, 4): Y, Cb, Cr rows. Each trait
+    is its own loop over the row (no branch inside, so the smear and the noise vectorise)."""
     rows, cols, channels = image.shape
     line_width = cols * channels
     prnu = gain.shape[0] > 0
+    flat = image.reshape(rows, line_width)
     below = np.zeros(line_width, np.float32)
     exposed = np.empty(line_width, np.float32)
+    luma = np.empty(cols, np.uint8)
     one = np.float32(1.0)
     zero = np.float32(0.0)
     f = np.float32(fraction)
     s = np.float32(sigma)
-    codes = np.empty(4, np.float32)
     defect = defect_rows.shape[0] - 1          # walked from the last row up
     for r in range(rows - 1, -1, -1):
-        line = image[r]
-        base = start + r * line_width
-        for c in range(cols):
-            g = gain[r, c] if prnu else one
-            for ch in range(channels):
-                k = c * channels + ch
-                value = line[c, ch] * g
-                if smear:
-                    excess = max(value - one, zero)
-                    value = min(value, one) + f * below[k]
-                    below[k] += excess
-                if sigma > 0.0:
-                    value += s * noise[base + k]
-                exposed[k] = value
+        line = flat[r]
+        if prnu:
+            g_row = gain[r]
+            if channels == 3:
+                for c in range(cols):
+                    g = g_row[c]
+                    exposed[3 * c] = line[3 * c] * g
+                    exposed[3 * c + 1] = line[3 * c + 1] * g
+                    exposed[3 * c + 2] = line[3 * c + 2] * g
+            else:
+                for c in range(cols):
+                    g = g_row[c]
+                    for ch in range(channels):
+                        exposed[c * channels + ch] = line[c * channels + ch] * g
+        else:
+            exposed[:] = line
+        if smear:
+            for k in range(line_width):
+                value = exposed[k]
+                excess = max(value - one, zero)
+                exposed[k] = min(value, one) + f * below[k]
+                below[k] += excess
+        if sigma > 0.0:
+            row_noise = noise[start + r * line_width:start + (r + 1) * line_width]
+            for k in range(line_width):
+                exposed[k] += s * row_noise[k]
         while defect >= 0 and defect_rows[defect] > r:
             defect -= 1
         while defect >= 0 and defect_rows[defect] == r:
@@ -118,7 +151,7 @@ def _expose_yuyv(out, image, gain, smear, fraction, sigma, noise, start, defect_
             for ch in range(channels):
                 exposed[c * channels + ch] = defect_levels[defect]
             defect -= 1
-        pack_row(out[r], exposed, index, first, stop, ycc, codes)
+        pack_row(out[r], exposed, index, first, stop, ycc, luma)
 
 
 def _sensor_signature(numba):  # noqa: ANN001, ANN202 - numba's types
@@ -132,4 +165,4 @@ def _sensor_signature(numba):  # noqa: ANN001, ANN202 - numba's types
 
 
 sensor_kernel = lazy_kernel(_expose_yuyv, _sensor_signature,
-                            "the colour sensor's traits and YUYV packing", helpers=(pack_row,))
+                            "the colour sensor's traits and YUYV packing", helpers=(code, pack_row))

@@ -54,19 +54,26 @@ def _wall_columns(out, texels_t, ranges, u, v, horizontal, y0, dy, below_m, abov
         gain_y = reach / h * inv_tau
         base = v[c] + gain_y * y0
         step = gain_y * dy
+        left_column = texels_t[x0]
+        right_column = texels_t[x0 + 1]
         for j in range(j_lo, j_hi + 1):
             y = base + step * j
             yf = math.floor(y)
             y_0 = min(max(int(yf), 0), height - 2)
             wy = min(max(y - y_0, 0.0), 1.0)
+            la, lb = left_column[y_0], left_column[y_0 + 1]
+            ra, rb = right_column[y_0], right_column[y_0 + 1]
+            site = out[j, c]
+            if channels == 3:           # colour: the channels unrolled
+                for ch in (0, 1, 2):
+                    left = float(la[ch]) + wy * (float(lb[ch]) - float(la[ch]))
+                    right = float(ra[ch]) + wy * (float(rb[ch]) - float(ra[ch]))
+                    site[ch] = int(left + wx * (right - left) + 0.5)
+                continue
             for ch in range(channels):
-                a = float(texels_t[x0, y_0, ch])
-                b = float(texels_t[x0, y_0 + 1, ch])
-                d = float(texels_t[x0 + 1, y_0, ch])
-                e = float(texels_t[x0 + 1, y_0 + 1, ch])
-                left = a + wy * (b - a)
-                right = d + wy * (e - d)
-                out[j, c, ch] = int(left + wx * (right - left) + 0.5)
+                left = float(la[ch]) + wy * (float(lb[ch]) - float(la[ch]))
+                right = float(ra[ch]) + wy * (float(rb[ch]) - float(ra[ch]))
+                site[ch] = int(left + wx * (right - left) + 0.5)
 
 
 _SIGNATURE = ("void(uint16[:, :, ::1], uint16[:, :, ::1], float64[::1], float64[::1], "
