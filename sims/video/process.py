@@ -3,8 +3,10 @@
 Rendering a camera's frames costs 10-30 ms of CPU each, 25 times a second: in the daemon's
 process that would hold its interpreter lock against every other device. A real camera's
 work is done in the camera, so the twin gets its own process (started with ``spawn``: no
-fork of a process with bus threads), at a lower priority (``nice``) so the simulated
-hardware yields to the software under test when the CPU is short. The world and the
+fork of a process with bus threads), at the daemon's priority by default (``nice`` 0): a
+camera does not slow down because the computer is busy, so when the CPU is short the twin
+must not be the one that yields, or the daemon would see a camera dropping frames that no
+real one drops; processing yields instead (the built-in workers run at nice 10 and 19). The world and the
 simulation clock's epoch go to the child, which builds the same
 :class:`~sims.video.grabber_twin.GrabberTwin`; fault commands are forwarded through a pipe.
 
@@ -91,7 +93,7 @@ class CameraProcess:
     """The handle the daemon keeps: start, close, and the twin's fault controls."""
 
     def __init__(self, name: str, path: str, spec: CameraSpec, world: World, clock: SimClock,
-                 seed: int = 0, nice: int = 5) -> None:
+                 seed: int = 0, nice: int = 0) -> None:
         ctx = multiprocessing.get_context("spawn")
         self.name = name
         self.path = path
