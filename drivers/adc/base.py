@@ -86,10 +86,20 @@ class AdcBackend(Protocol):
     def read(self, channel: str) -> AdcSample: ...
 
 
+# An IIO buffer's watermark (buffer0/watermark) as a time, for a session that reads only when
+# poll() says so: woken for every 20 ms of scans (5 at 250 SPS), not for each scan
+# (iio_buffer_ready: poll() wakes at ``watermark`` queued scans). Each scan keeps its own
+# kernel timestamp, so only the latency grows, by 20 ms at most. Not for a session that reads
+# at instants of its own (the PSD windows): it keeps the kernel's default of 1. A buffer
+# without the attribute (before Linux 4.2) wakes per scan.
+WATERMARK_S = 0.02
+
+
 class StreamingAdc(Protocol):
     """A backend that can also capture one or more channels continuously (IIO buffers)."""
 
-    def start_stream(self, channels: tuple[str, ...], rate_sps: float) -> None: ...
+    def start_stream(self, channels: tuple[str, ...], rate_sps: float,
+                     watermark_s: float = 0.0) -> None: ...
 
     def read_stream(self, timeout_s: float) -> list[AdcSample]: ...
 

@@ -101,6 +101,12 @@ class _Stream:
     pending: bytes = field(default=b"")
 
 
+def watermark_scans(rate_sps: float, length: int, watermark_s: float) -> int:
+    """``buffer0/watermark`` for a capture at ``rate_sps``: ``watermark_s`` of scans, at
+    least 1 and at most the buffer's ``length`` (the kernel refuses more)."""
+    return max(1, min(length, int(rate_sps * watermark_s)))
+
+
 class IioAdc:
     """A converter behind a Linux IIO driver (AdcBackend and StreamingAdc).
 
@@ -191,12 +197,16 @@ class IioAdc:
 
     # -- buffered capture ------------------------------------------------------------------
 
-    def start_stream(self, channels: tuple[str, ...], rate_sps: float) -> None:
+    def start_stream(self, channels: tuple[str, ...], rate_sps: float,
+                     watermark_s: float = 0.0) -> None:
         """Capture ``channels`` continuously, in the order iio_devbuf.rst gives: disable a
         buffer left enabled (the kernel refuses trigger and element changes with EBUSY while
         it runs), set the trigger, the rate, the scan elements, the length and the clock,
         enable last, then open the character device.
 
+        ``watermark_s``: the scans a poll() waits for, as a time (:func:`watermark_scans`;
+        0: one scan, the kernel's default; :data:`drivers.adc.base.WATERMARK_S` for a
+        poll-driven reader).
         ``rate_sps`` is written as the channels' sampling frequency when the device has one
         (it must be an available value) and as the trigger's ``sampling_frequency`` when the
         trigger has one (an hrtimer trigger); it also spaces the stamps of a scan without a
@@ -223,6 +233,8 @@ class IioAdc:
                 self.max_rate_sps = device_dir.read_rate(self._channels)
             layout = buffer.enable_elements(channels)
             buffer.set_length(self.buffer_length)
+            buffer.set_watermark(watermark_scans(rate_sps, self.buffer_length,
+                                                 watermark_s))
             clock = None
             if any(e.name == "timestamp" for e in layout.elements):
                 clock = device_dir.set_clock()

@@ -248,6 +248,7 @@ class BufferAttrs:
         self.scan_dir = legacy if os.path.isdir(legacy) else buffer_dir
         self.enable_path = os.path.join(buffer_dir, "enable")
         self.length_path = os.path.join(buffer_dir, "length")
+        self.watermark_path = os.path.join(buffer_dir, "watermark")
 
     def enabled(self) -> bool:
         return read_attr(self.enable_path).strip() != "0"
@@ -257,6 +258,12 @@ class BufferAttrs:
 
     def set_length(self, scans: int) -> None:
         write_attr(self.length_path, str(scans))
+
+    def set_watermark(self, scans: int) -> None:
+        """Wake a poll()ing reader at ``scans`` queued scans; a buffer without the attribute
+        (before Linux 4.2, or the legacy ``buffer/``) is left as it is."""
+        if os.path.exists(self.watermark_path):
+            write_attr(self.watermark_path, str(scans))
 
     def enable_elements(self, channels: tuple[str, ...]) -> ScanLayout:
         """Switch scan elements: the others off first (a one-channel driver refuses a second

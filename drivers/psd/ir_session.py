@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from drivers.adc.base import AdcBackend, AdcSample
+from drivers.adc.base import WATERMARK_S, AdcBackend, AdcSample
 from drivers.errors import UnsupportedSetting
 from drivers.psd.sharp import FoldbackLatch, SharpCurve, SharpModel, UpdateDetector
 from drivers.reading import RangeStatus
@@ -97,7 +97,9 @@ class IrRangerSession:
             for channel in self.tracks:
                 self.adc.scale(channel)     # the device has the channel
             if self.stream:
-                self.adc.start_stream(tuple(self.tracks), self.sample_rate_sps)
+                # poll-driven: woken for 20 ms of scans at a time (each keeps its stamp)
+                self.adc.start_stream(tuple(self.tracks), self.sample_rate_sps,
+                                      watermark_s=WATERMARK_S)
         except ValueError as exc:
             self.adc.close()
             raise UnsupportedSetting(str(exc)) from exc

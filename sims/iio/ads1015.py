@@ -78,6 +78,7 @@ class Ads1015(IioTemplate):
     timestamp_index = ADS1015_TIMESTAMP_INDEX
     onehot = True
     direct_mode = True
+    converts_when_due = True
 
     def __init__(self, pins: AnalogInputs, noise_lsb: float = 0.0, seed: int = 0,
                  sampling_frequency: int = 128, gain_index: int = 2) -> None:
@@ -190,5 +191,5 @@ class Ads1015(IioTemplate):
             due = capture.next_ns
             scan = capture.pack((self.convert(capture.channel, due),), due + offset_ns)
             capture.k += 1
-            capture.next_ns = capture.start_ns + round(capture.k * 1e9 / capture.rate_sps)
+            capture.next_ns = capture.due_ns(capture.k)
             yield scan

@@ -59,6 +59,25 @@ class CharDevice:
             while os.read(self.fd, 65536):
                 pass
 
+    def push_many(self, scans: list[bytes], limit_bytes: int) -> int:
+        """Queue as many of ``scans`` (oldest first) as the kfifo (``limit_bytes``) has room
+        for, in one write, so a reader woken by the first finds them all; how many went in
+        (the rest are dropped, as iio_store_to_kfifo drops a scan that does not fit)."""
+        room = limit_bytes - self.queued_bytes()
+        fit = 0
+        for scan in scans:
+            if len(scan) > room:
+                break
+            room -= len(scan)
+            fit += 1
+        if not fit:
+            return 0
+        try:
+            os.write(self.fd, b"".join(scans[:fit]))
+        except BlockingIOError:
+            return 0
+        return fit
+
     def push(self, scan: bytes, limit_bytes: int) -> bool:
         """Queue one scan unless the kfifo (``limit_bytes``) is full; whether it went in."""
         if self.queued_bytes() + len(scan) > limit_bytes:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import random
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from drivers.adc.iio_scan import ScanEncoder, ScanType
 from sims.analog import AnalogInputs
@@ -47,6 +47,12 @@ class Capture:
     capacity_scans: int         # the kfifo: roundup_pow_of_two(buffer0/length)
     k: int = 1
     next_ns: int = 0            # when the next scan is due
+    watermark: int = 1          # buffer0/watermark: a poll()ing reader wakes at this many scans
+    held: list[bytes] = field(default_factory=list)   # converted, not yet queued
+
+    def due_ns(self, k: int) -> int:
+        """When scan ``k`` of the absolute schedule is due [monotonic ns]."""
+        return self.start_ns + round(k * 1e9 / self.rate_sps)
 
     @property
     def channel(self) -> Channel:
@@ -77,6 +83,9 @@ class IioTemplate:
     trigger_paced = False           # scans at the trigger's rate (else at the data rate)
     direct_mode = False             # a one-shot read claims direct mode (EBUSY while a
                                     # capture runs) and may wait for its conversion
+    converts_when_due = False       # due_scans converts each scan at its own due instant
+                                    # however late it is called (an absolute schedule), so
+                                    # the twin may wake once per watermark, not per scan
 
     def __init__(self, name: str, pins: AnalogInputs, noise_lsb: float = 0.0,
                  seed: int = 0) -> None:

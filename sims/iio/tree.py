@@ -64,7 +64,13 @@ Unavoidable deviations (a FIFO cannot fail a read, plain files cannot fail a wri
   after a removal; any trigger name is accepted; the exclusive open of ``/dev/iio:deviceN``
   (EBUSY for a second reader), the trigger handler's own conversion wait and ``events/``
   (and the EBUSY of a ``_raw`` read of another channel while an event is enabled) are not
-  modelled.
+  modelled;
+* a FIFO wakes its reader at the first byte, where the kernel's poll() waits for
+  ``buffer0/watermark`` scans: the twin holds converted scans until that many are queued and
+  writes them in one go (each converted and stamped at its own instant; a chip on an absolute
+  schedule, the ADS1015, is woken only then, not per scan), so a poll()-driven reader sees
+  what it would on a kernel, but a non-blocking read finds none of the held scans where the
+  kernel returns what the kfifo holds, and ``data_available`` leaves them out.
 """
 
 from __future__ import annotations
@@ -476,8 +482,21 @@ class FakeIioDevice:
         wake = [self._next_poll, self._next_config]
         if self._capture is not None:
             self._emit_due(now)
-            wake.append(self._capture.next_ns)
+            wake.append(self._next_scan_wake())
         return min(wake)
+
+    def _next_scan_wake(self) -> int:
+        """When the capture needs the thread next: at the next scan (a chip that converts
+        live inputs when its timer fires), or, for a chip on an absolute schedule, at the
+        scan that brings the kfifo up to the watermark (the scans before it are converted
+        then, each at its own instant)."""
+        capture = self._capture
+        assert capture is not None and self._dev is not None
+        if not self.chip.converts_when_due or capture.watermark <= 1:
+            return capture.next_ns
+        queued = self._dev.queued_bytes() // capture.encoder.scan_bytes
+        need = max(1, capture.watermark - queued - len(capture.held))
+        return capture.due_ns(capture.k + need - 1)
 
     # -- settings --------------------------------------------------------------------------
 
@@ -591,6 +610,7 @@ class FakeIioDevice:
             length = max(1, int(length_text.strip()))
         except ValueError:
             length = KFIFO_DEFAULT_LENGTH
+        watermark = self._watermark(length)
         capacity = kfifo_capacity(length)
         # the enabled channels in index order, the timestamp last (8-aligned)
         elements = [(ch.name, ch.scan_index, chip.scan_type(ch)) for ch in enabled]
@@ -604,7 +624,25 @@ class FakeIioDevice:
             rate = chip.capture_rate(enabled[0])
         chip.capture_started(tuple(enabled))
         self._capture = Capture(tuple(enabled), encoder, timestamp, CLOCKS[self._clock], rate,
-                                now, capacity, next_ns=now + round(1e9 / rate))
+                                now, capacity, next_ns=now + round(1e9 / rate),
+                                watermark=watermark)
+
+    def _watermark(self, length: int) -> int:
+        """``buffer0/watermark`` as the kernel holds it at enable: 1 to ``length`` scans
+        (iio_buffer_store_watermark refuses 0 and more than the length with EINVAL; a length
+        written below it lowers it). What the kernel would have refused is undone."""
+        text = self._read("buffer0/watermark").strip()
+        try:
+            watermark = int(text)
+        except ValueError:
+            watermark = 0
+        if watermark < 1:
+            self.errors.append(f"buffer0/watermark: {text!r} refused (EINVAL on a kernel)")
+            watermark = 1
+        watermark = min(watermark, length)
+        if text != str(watermark):
+            self._replace("buffer0/watermark", f"{watermark}\n")
+        return watermark
 
     def _emit_due(self, now: int) -> None:
         """Write every scan due by ``now``, each converted and stamped at its own instant."""
@@ -614,11 +652,16 @@ class FakeIioDevice:
         if capture.clock_id != time.CLOCK_MONOTONIC:
             offset = time.clock_gettime_ns(capture.clock_id) - time.monotonic_ns()
         limit = capture.capacity_scans * capture.encoder.scan_bytes
-        for scan in self.chip.due_scans(capture, now, offset, self._manual):
-            if self._dev.push(scan, limit):
-                self.pushed_scans += 1
-            else:
-                self.dropped_scans += 1
+        capture.held.extend(self.chip.due_scans(capture, now, offset, self._manual))
+        if not capture.held:
+            return
+        queued = self._dev.queued_bytes() // capture.encoder.scan_bytes
+        if queued + len(capture.held) < capture.watermark:
+            return                  # a poll()ing reader would not wake yet: hold them
+        held, capture.held = capture.held, []
+        pushed = self._dev.push_many(held, limit)
+        self.pushed_scans += pushed
+        self.dropped_scans += len(held) - pushed
 
     def _drain(self) -> None:
         assert self._dev is not None

@@ -6,8 +6,8 @@ work is done in the camera, so the twin gets its own process (started with ``spa
 fork of a process with bus threads), at the daemon's priority by default (``nice`` 0): a
 camera does not slow down because the computer is busy, so when the CPU is short the twin
 must not be the one that yields, or the daemon would see a camera dropping frames that no
-real one drops; processing yields instead (the built-in workers run at nice 10 and 19). The world and the
-simulation clock's epoch go to the child, which builds the same
+real one drops; processing yields instead (the built-in workers run at nice 10 and 19).
+The world and the simulation clock's epoch go to the child, which builds the same
 :class:`~sims.video.grabber_twin.GrabberTwin`; fault commands are forwarded through a pipe.
 
 The twin reports ready only once it has rendered a first frame, which builds what every

@@ -391,3 +391,33 @@ def test_a_one_shot_read_during_a_capture_is_a_busy_device(ads, open_adc):
         adc.read("voltage3")
     adc.stop_stream()
     assert adc.read("voltage3").volts == pytest.approx(VOLTS[3], abs=1e-3)
+
+
+def test_a_poll_driven_stream_is_woken_a_watermark_at_a_time_and_loses_no_scan(
+        tmp_path, pins, open_adc):
+    """watermark_s 0.02 at 250 SPS: buffer0/watermark 5, so the reader wakes once per 5
+    scans (the twin queues them 5 at a time, as poll() would wake for them), and every scan is
+    read with its own stamp, 4 ms apart; without it the kernel's default of 1 is written."""
+    clock = SharedClock()
+    with FakeIioDevice(str(tmp_path / "iio"), str(tmp_path / "dev"), pins,
+                       clock=clock) as ads:
+        clock.twins.append(ads)
+        adc = open_adc(ads, trigger="hrtimer0")
+        adc.start_stream(("voltage0",), 250, watermark_s=0.02)
+        watermark = os.path.join(ads.path, "buffer0", "watermark")
+        with open(watermark) as handle:
+            assert handle.read() == "5\n"
+        started = clock()
+        wakes, samples = 0, []
+        for _ in range(200):                # 0.2 s in 1 ms steps
+            clock.sleep(0.001)
+            if chunk := adc.read_stream(0):
+                wakes += 1
+                samples += chunk
+        assert wakes == 10
+        assert [s.stamp_mono_ns for s in samples] == [started + 4_000_000 * k
+                                                      for k in range(1, 51)]
+        adc.start_stream(("voltage0",), 250)
+        with open(watermark) as handle:
+            assert handle.read() == "1\n"
+        adc.stop_stream()

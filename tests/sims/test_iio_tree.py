@@ -654,3 +654,56 @@ def test_the_former_module_re_exports_the_package():
     assert former.parse_hrtimer_rate is hrtimer.parse_hrtimer_rate
     assert former.kstrtobool is tree.kstrtobool
     assert all(hasattr(former, name) for name in former.__all__)
+
+
+def test_a_watermark_queues_scans_a_watermark_at_a_time_each_stamped_at_its_instant(make):
+    """buffer0/watermark 5 at 250 SPS: a poll()ing reader wakes at 5 queued scans
+    (iio_buffer_ready), so the twin queues them 5 at a time, never 1 to 4, and each keeps its
+    own conversion instant: the stamps are 4 ms apart, whenever the batch was written."""
+    clock = SharedClock()
+    fake = make(sampling_frequency=250, clock=clock)
+    clock.twins.append(fake)
+    fd = os.open(fake.char_device, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        _write(fake, "buffer0/watermark", "5\n")
+        _enable(fake, ["voltage0"], clock="monotonic", length=64)
+        queued, data = [], b""
+        for _ in range(50):                 # 50 ms in 1 ms steps, read as soon as readable
+            clock.sleep(0.001)
+            queued.append(fake.queued_scans)
+            if select.select([fd], [], [], 0)[0]:
+                data += os.read(fd, 16 * 64)
+    finally:
+        os.close(fd)
+    assert set(queued) == {0, 5}            # readable only at 5 queued, then read at once
+    stamps = [stamp for _, stamp in struct.iter_unpack("=h6xq", data)]
+    assert len(stamps) == 10
+    assert [b - a for a, b in zip(stamps, stamps[1:], strict=False)] == [4_000_000] * 9
+    assert fake.pushed_scans == 10 and fake.dropped_scans == 0 and fake.errors == []
+
+
+@pytest.mark.parametrize(("written", "shown", "error"), [
+    ("0\n", "1\n", True),          # iio_buffer_store_watermark: EINVAL
+    ("64\n", "16\n", False),       # above the length (16): the length lowers it
+])
+def test_a_watermark_the_kernel_would_not_keep_is_undone(make, written, shown, error):
+    clock = SharedClock()
+    fake = make(clock=clock)
+    clock.twins.append(fake)
+    _write(fake, "buffer0/watermark", written)
+    _enable(fake, ["voltage0"], length=16)
+    clock.sleep(0.02)
+    assert _read(fake, "buffer0/watermark") == shown
+    assert bool(fake.errors) == error
+
+
+def test_push_many_queues_what_fits_in_one_write(tmp_path):
+    from sims.iio.kfifo import CharDevice
+
+    dev = CharDevice.create(str(tmp_path / "fifo"))
+    try:
+        assert dev.push_many([b"a" * 16] * 3, limit_bytes=40) == 2    # room for two
+        assert dev.queued_bytes() == 32
+        assert dev.push_many([b"b" * 16], limit_bytes=40) == 0
+    finally:
+        dev.remove()
