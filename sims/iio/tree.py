@@ -68,7 +68,8 @@ Unavoidable deviations (a FIFO cannot fail a read, plain files cannot fail a wri
 * a FIFO wakes its reader at the first byte, where the kernel's poll() waits for
   ``buffer0/watermark`` scans: the twin holds converted scans until that many are queued and
   writes them in one go (each converted and stamped at its own instant; a chip on an absolute
-  schedule, the ADS1015, is woken only then, not per scan), so a poll()-driven reader sees
+  schedule, the ADS1015, is woken only then, not per scan, and then looks at ``enable`` with
+  each batch and at least every 20 ms instead of every 5 ms), so a poll()-driven reader sees
   what it would on a kernel, but a non-blocking read finds none of the held scans where the
   kernel returns what the kfifo holds, and ``data_available`` leaves them out.
 """
@@ -92,6 +93,7 @@ from sims.iio.template import Capture, Channel
 from sims.iio.templates import make_template
 
 POLL_NS = 5_000_000             # how often buffer0/enable is looked at
+BATCHED_POLL_NS = 20_000_000    # the same while a capture is woken once per watermark
 CONFIG_POLL_NS = 50_000_000     # how often written scale / rate / clock values are picked up
 KFIFO_DEFAULT_LENGTH = 2        # iio_kfifo_allocate()
 
@@ -367,8 +369,12 @@ class FakeIioDevice:
         return os.path.join(self.path, relative)
 
     def _read(self, relative: str) -> str:
-        with open(self._attr(relative), encoding="ascii", errors="replace") as handle:
-            return handle.read()
+        """An attribute's text (one open, read and close: polled hundreds of times a second)."""
+        fd = os.open(self._attr(relative), os.O_RDONLY | os.O_CLOEXEC)
+        try:
+            return os.read(fd, 4096).decode("ascii", errors="replace")
+        finally:
+            os.close(fd)
 
     def _settled(self, relative: str) -> str:
         text = self._read(relative)
@@ -477,13 +483,21 @@ class FakeIioDevice:
             self._next_config = _advance(self._next_config, CONFIG_POLL_NS, now)
         if now >= self._next_poll or self._capture is not None:
             self._poll_enable(now)      # while capturing: before every scan written
-            if now >= self._next_poll:
+            if self._batched():         # woken per watermark: enable at least every 20 ms
+                self._next_poll = now + BATCHED_POLL_NS
+            elif now >= self._next_poll:
                 self._next_poll = _advance(self._next_poll, POLL_NS, now)
         wake = [self._next_poll, self._next_config]
         if self._capture is not None:
             self._emit_due(now)
             wake.append(self._next_scan_wake())
         return min(wake)
+
+    def _batched(self) -> bool:
+        """Whether the capture is woken once per watermark rather than per scan."""
+        capture = self._capture
+        return (capture is not None and capture.watermark > 1
+                and self.chip.converts_when_due)
 
     def _next_scan_wake(self) -> int:
         """When the capture needs the thread next: at the next scan (a chip that converts
@@ -492,7 +506,7 @@ class FakeIioDevice:
         then, each at its own instant)."""
         capture = self._capture
         assert capture is not None and self._dev is not None
-        if not self.chip.converts_when_due or capture.watermark <= 1:
+        if not self._batched():
             return capture.next_ns
         queued = self._dev.queued_bytes() // capture.encoder.scan_bytes
         need = max(1, capture.watermark - queued - len(capture.held))
