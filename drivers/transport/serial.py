@@ -131,24 +131,29 @@ class SerialPort:
         fd = getattr(port, "fd", None)
         if fd is None:
             return False
-        if n_bytes == self._wake_threshold:
-            return True
+        vmin = max(1, min(n_bytes, 255))      # VMIN is one byte (cc_t)
+        if vmin == self._wake_threshold:
+            return True                       # a 732-byte frame: 255 until the last 255
         try:
             attrs = termios.tcgetattr(fd)
-            attrs[6][termios.VMIN] = max(1, min(n_bytes, 255))
+            attrs[6][termios.VMIN] = vmin
             attrs[6][termios.VTIME] = 0
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
         except (termios.error, OSError):
             return False
-        self._wake_threshold = n_bytes
+        self._wake_threshold = vmin
         return True
 
     def read_some(self, max_bytes: int = 4096) -> tuple[bytes, int]:
         """Block up to the read timeout for data; return what is there and when it was read.
 
         At the timeout, bytes below the wake threshold are returned too. Local ttys are
-        read directly (one select, one non-blocking read) so the wake threshold holds;
-        URL transports go through pyserial.
+        read directly (one select, then non-blocking reads until nothing is left) so the wake
+        threshold holds; URL transports go through pyserial. A tty's read() returns at most
+        64 bytes at a time (seen on Linux 7.3, ptys and the n_tty line discipline), so one
+        read per wake-up would leave the rest of a 255-byte wake threshold for the next
+        wake-up, and the stamp (the last byte read) would be that of a byte still followed
+        by buffered ones.
         """
         port = self._require()
         fd = getattr(port, "fd", None)
@@ -156,15 +161,28 @@ class SerialPort:
             if fd is None:
                 return self._read_some_pyserial(port, max_bytes)
             ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
-            try:
-                data = os.read(fd, max_bytes)
-            except BlockingIOError:
-                data = b""
+            data = self._drain(fd, max_bytes)
             if ready and not data:
                 raise TransportError(f"{self.url}: readable but no data (device unplugged?)")
         except (serial.SerialException, OSError) as exc:
             raise TransportError(f"{self.url}: {_describe(exc)}") from exc
         return data, time.monotonic_ns()
+
+    @staticmethod
+    def _drain(fd: int, max_bytes: int) -> bytes:
+        """What the non-blocking ``fd`` holds, up to ``max_bytes``, read until it is empty."""
+        chunks: list[bytes] = []
+        left = max_bytes
+        while left > 0:
+            try:
+                chunk = os.read(fd, left)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
     @staticmethod
     def _read_some_pyserial(port: serial.SerialBase, max_bytes: int) -> tuple[bytes, int]:
