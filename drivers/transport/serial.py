@@ -149,11 +149,11 @@ class SerialPort:
 
         At the timeout, bytes below the wake threshold are returned too. Local ttys are
         read directly (one select, then non-blocking reads until nothing is left) so the wake
-        threshold holds; URL transports go through pyserial. A tty's read() returns at most
-        64 bytes at a time (seen on Linux 7.3, ptys and the n_tty line discipline), so one
-        read per wake-up would leave the rest of a 255-byte wake threshold for the next
-        wake-up, and the stamp (the last byte read) would be that of a byte still followed
-        by buffered ones.
+        threshold holds; URL transports go through pyserial. With VMIN above 64 a tty's
+        read() returns 64 bytes at a time (seen on Linux 7.3, ptys and the n_tty line
+        discipline), so one read per wake-up would leave the rest of a 255-byte wake
+        threshold for the next wake-up, and the stamp (the last byte read) would be that of
+        a byte still followed by buffered ones.
         """
         port = self._require()
         fd = getattr(port, "fd", None)

@@ -27,9 +27,10 @@ def port(tmp_path):
 
 
 def test_one_read_some_returns_everything_buffered_past_the_ttys_64_byte_reads(port):
-    # a tty's read() hands out at most 64 bytes at a time: read_some must not leave the
-    # rest of a 700-byte frame in the buffer for another wake-up
+    # with VMIN above 64 a tty's read() hands out 64 bytes at a time: read_some must not
+    # leave the rest of a 700-byte frame in the buffer for another wake-up
     serial_port, master = port
+    assert serial_port.set_wake_threshold(700)   # VMIN 255, as a SICK telegram sets it
     frame = bytes(range(256)) * 2 + bytes(188)
     os.write(master, frame)
     data, _ = serial_port.read_some()
