@@ -15,6 +15,13 @@ from collections.abc import Callable
 from sims.faults import FaultPlan
 from sims.pty_line import PtyLine
 
+# Bytes reach the host in bursts, as a USB-serial adapter hands them over in packets (an FTDI
+# part sends its 62 bytes, or what it has when its latency timer, 16 ms by default, runs
+# out). 4 ms: a driver waiting for a 255-byte VMIN (5.1 ms at 500 kBd) wakes as often as
+# with 1 ms bursts, and a SICK twin streaming 37.5 scans/s writes 150 times a second, not 550.
+# A frame's final byte is still written when its wire time says.
+CHUNK_S = 0.004
+
 
 class SimClock:
     """World time: seconds since the simulation started, on CLOCK_MONOTONIC."""
@@ -49,8 +56,8 @@ class SerialTwin(threading.Thread):
         """Change the device's line speed (a baud-change command took effect)."""
         self.baudrate = baudrate
         self.byte_time_s = self.bits_per_byte / baudrate
-        # Pace writes in chunks of about a millisecond: one byte at 9600, 50 at 500 kBd.
-        self.chunk_bytes = max(1, int(0.001 / self.byte_time_s))
+        # Pace writes in chunks of about CHUNK_S: 3 bytes at 9600, 200 at 500 kBd.
+        self.chunk_bytes = max(1, int(CHUNK_S / self.byte_time_s))
 
     def client_baud_matches(self) -> bool:
         """Whether the driver's end of the line runs at our speed (else: framing errors)."""

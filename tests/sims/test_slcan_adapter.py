@@ -282,16 +282,24 @@ def test_timestamps_are_the_adapters_ms_at_the_frames_last_bit(make_adapter, lin
 
 def test_the_adapters_crystal_drifts_and_its_counter_wraps_at_60000(make_adapter, link,
                                                                      channel):
-    # 2 % fast (exaggerated, to show in a second) and starting 0.5 s before the wrap
+    # 2 % fast (exaggerated, to show in a second), the first frame sent 1 s before the wrap
+    # (the counter is set then, not at power-up: on a busy machine the set-up may take longer
+    # than the time left before the wrap)
     adapter = make_adapter(clock_drift_ppm=20_000.0, clock_start_ms=59_500.0)
     raw = RawPort(link)
     try:
         assert raw.ask(b"Z1\r") == b"\r"
         opened(raw)
-        first = _stamped(raw, channel, 1)[0]
+        for _ in range(5):
+            adapter.clock_start_ms += 59_000 - adapter.adapter_ms(time.monotonic())
+            first = _stamped(raw, channel, 1)[0]
+            if first[1] >= 59_000:
+                break
+        else:
+            pytest.fail("no frame stamped before the wrap in 5 tries")
         wait_for(lambda: adapter.adapter_ms(time.monotonic()) > 60_200, 3.0, "the wrap")
         last = _stamped(raw, channel, 1)[0]
-        assert first[1] >= 59_500 and last[1] < first[1]          # wrapped
+        assert last[1] < first[1]                                   # wrapped
         ticks = last[1] + 60_000 - first[1]
         host_ms = (last[0] - first[0]) * 1000
         assert ticks == pytest.approx(host_ms * 1.02, abs=3.0)    # 2 % more ms than the host
