@@ -7,7 +7,7 @@ and must wake on time, serial sessions stamp bytes as they arrive, and in-proces
 stand in for hardware and kernel timers that never wait for the daemon's Python. With one
 busy thread beside them (a frame being converted, a CPU-bound twin), a 5 ms hand-off made a
 buffered PSD session at 50 Hz late at every slot boundary and measure nothing at all
-(tests/acquisition/test_threads.py); at 0.25 ms it measures as with nothing beside it, and
+(``python -m bench.timing_figures``); at 0.25 ms it measures as with nothing beside it, and
 the extra hand-offs cost no throughput that could be told from the noise (two CPU-bound
 threads: the same iterations a second within +-20 % run to run at 5 ms and at 0.25 ms).
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["SWITCH_INTERVAL_S", "prompt_thread_handoff"]
+__all__ = ["SWITCH_INTERVAL_S", "opencv_in_the_calling_thread", "prompt_thread_handoff"]
 
 SWITCH_INTERVAL_S = 0.00025
 
@@ -26,3 +26,14 @@ def prompt_thread_handoff() -> None:
     (``sys.setswitchinterval``; process-wide). Called by the daemon and ``percept sim``
     before they start threads."""
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+
+
+def opencv_in_the_calling_thread() -> None:
+    """OpenCV without its worker pool (``cv2.setNumThreads(1)``): a frame's colour conversion
+    and resampling run in the device's own thread. Each is about a millisecond; split over
+    both cores of a machine the daemon, the twins and the workers already keep busy, a call
+    waits for the second core and took about a fifth more CPU (warpAffine of a PAL frame,
+    0.86 against 1.07 ms on an idle machine). A no-op until ``cv2`` is imported elsewhere."""
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        cv2.setNumThreads(1)

@@ -28,6 +28,7 @@ import numpy as np
 from acquisition.device_config import Config, DeviceConfig
 from acquisition.errors import ConfigError
 from acquisition.kind import DeviceKind, Publication, SessionContext, require_port_unless_twin
+from acquisition.threads import opencv_in_the_calling_thread
 from bus import messages, schema
 from bus.schema import Key
 from drivers.video import source as v
@@ -218,7 +219,9 @@ class FramegrabberKind(DeviceKind):
             from drivers.video.v4l2 import V4l2Source
             return V4l2Source(port)
 
-        return FramegrabberSession(make_source, settings, device.name, stop=ctx.stop)
+        session = FramegrabberSession(make_source, settings, device.name, stop=ctx.stop)
+        opencv_in_the_calling_thread()      # cv2 is imported by now (drivers.video)
+        return session
 
     def to_publications(self, device: DeviceConfig, value: VideoFrame,
                         to_wall_ns: Callable[[int], int]) -> list[Publication]:
