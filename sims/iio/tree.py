@@ -645,7 +645,7 @@ class FakeIioDevice:
         """``buffer0/watermark`` as the kernel holds it at enable: 1 to ``length`` scans
         (iio_buffer_store_watermark refuses 0 and more than the length with EINVAL; a length
         written below it lowers it). What the kernel would have refused is undone."""
-        text = self._read("buffer0/watermark").strip()
+        text = self._settled("buffer0/watermark").strip()
         try:
             watermark = int(text)
         except ValueError:
