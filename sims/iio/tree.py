@@ -538,11 +538,13 @@ class FakeIioDevice:
         if not text.strip() or text == self._shown.get(relative):
             return    # unchanged, or caught between a writer's truncate and its write
         shown = apply(text)
+        refused = shown is None
         if shown is None:
-            self.errors.append(f"{relative}: {text.strip()!r} refused (EINVAL on a kernel)")
             shown = self._shown.get(relative, "")
         self._replace(relative, shown)
         self._shown[relative] = shown
+        if refused:     # noted once the file shows the value kept: who sees it sees that
+            self.errors.append(f"{relative}: {text.strip()!r} refused (EINVAL on a kernel)")
 
     def _set_clock(self, text: str) -> str | None:
         if text.strip() not in CLOCKS:
@@ -616,9 +618,9 @@ class FakeIioDevice:
             rate = self._trigger.rate() or 0.0
         reason = self._refusal(enabled, trigger, rate)
         if reason is not None:
-            self.errors.append(f"buffer enable refused: {reason}")
             self._replace("buffer0/enable", "0\n")
             self._enable_mtime = os.stat(self._attr("buffer0/enable")).st_mtime_ns
+            self.errors.append(f"buffer enable refused: {reason}")   # once enable shows 0
             return
         try:
             length = max(1, int(length_text.strip()))
@@ -650,12 +652,12 @@ class FakeIioDevice:
             watermark = int(text)
         except ValueError:
             watermark = 0
-        if watermark < 1:
-            self.errors.append(f"buffer0/watermark: {text!r} refused (EINVAL on a kernel)")
-            watermark = 1
-        watermark = min(watermark, length)
+        refused = watermark < 1
+        watermark = min(max(watermark, 1), length)
         if text != str(watermark):
             self._replace("buffer0/watermark", f"{watermark}\n")
+        if refused:     # noted once the file shows the value kept
+            self.errors.append(f"buffer0/watermark: {text!r} refused (EINVAL on a kernel)")
         return watermark
 
     def _emit_due(self, now: int) -> None:
