@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -15,6 +16,21 @@ from acquisition.threads import prompt_thread_handoff
 def pytest_configure(config: pytest.Config) -> None:
     """Tests run sessions and twins in one process, as the daemon does: with its hand-off."""
     prompt_thread_handoff()
+
+
+@pytest.fixture(autouse=True)
+def _root_logging_restored():
+    """A command under test installs its console handler on the root logger, bound to the
+    test's captured stderr (acquisition.console.setup_logging): put the root logger back
+    afterwards, so a thread still logging after its test does not write to a closed
+    capture."""
+    root = logging.getLogger()
+    before, level = set(root.handlers), root.level
+    yield
+    for handler in root.handlers[:]:       # pytest's own capture handlers come and go per phase
+        if type(handler) is logging.StreamHandler and handler not in before:
+            root.removeHandler(handler)
+    root.setLevel(level)
 
 
 def free_port() -> int:
