@@ -31,6 +31,7 @@ from acquisition.device import (
     DeviceRuntime,
 )
 from acquisition.log_limiter import RepeatLimiter, cause_of
+from acquisition.threads import name_native_thread
 from drivers.errors import DriverError, PerceptError
 from drivers.session import Session
 
@@ -80,6 +81,9 @@ class LinkSupervisor(threading.Thread):
                 return True
 
     def run(self) -> None:
+        # top -H shows the device (the link when it has several): "lidar_front", not python
+        name_native_thread(next(iter(self.devices)) if len(self.devices) == 1
+                           else self.link_name)
         try:
             session = self.make_session()
         except PerceptError as exc:

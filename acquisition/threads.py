@@ -14,9 +14,12 @@ threads: the same iterations a second within +-20 % run to run at 5 ms and at 0.
 
 from __future__ import annotations
 
+import contextlib
 import sys
+import threading
 
-__all__ = ["SWITCH_INTERVAL_S", "opencv_in_the_calling_thread", "prompt_thread_handoff"]
+__all__ = ["SWITCH_INTERVAL_S", "name_native_thread", "opencv_in_the_calling_thread",
+           "prompt_thread_handoff"]
 
 SWITCH_INTERVAL_S = 0.00025
 
@@ -37,3 +40,12 @@ def opencv_in_the_calling_thread() -> None:
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:
         cv2.setNumThreads(1)
+
+
+def name_native_thread(name: str) -> None:
+    """Give the calling thread ``name`` (its first 15 bytes) where the kernel keeps it, so
+    ``top -H``, ``ps -L`` and ``perf`` show which device a thread serves. Linux only
+    (``/proc/self/task/<tid>/comm``); elsewhere, or when refused, nothing happens."""
+    path = f"/proc/self/task/{threading.get_native_id()}/comm"
+    with contextlib.suppress(OSError), open(path, "wb") as comm:
+        comm.write(name.encode("utf-8", "replace")[:15])

@@ -74,6 +74,9 @@ def test_absent_device_is_retried_then_streams(tmp_path, daemon_factory):
         wait_for(lambda: device.published >= 3, 5, "published readings")
         snap = device.snapshot()
         assert snap["connected"] and snap["frames_good"] >= 3 and snap["age_s"] < 1
+        # the supervisor's thread carries the device's name where top -H reads it
+        with open(f"/proc/self/task/{daemon.supervisors[0].native_id}/comm") as comm:
+            assert comm.read().strip() == "front"
     finally:
         twin.close()
 
