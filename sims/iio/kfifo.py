@@ -77,13 +77,3 @@ class CharDevice:
         except BlockingIOError:
             return 0
         return fit
-
-    def push(self, scan: bytes, limit_bytes: int) -> bool:
-        """Queue one scan unless the kfifo (``limit_bytes``) is full; whether it went in."""
-        if self.queued_bytes() + len(scan) > limit_bytes:
-            return False                # kfifo full: iio_store_to_kfifo drops the scan
-        try:
-            os.write(self.fd, scan)
-        except BlockingIOError:
-            return False
-        return True

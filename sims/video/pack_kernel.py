@@ -119,19 +119,13 @@ def _expose_yuyv(out, image, gain, smear, fraction, sigma, noise, start, defect_
     defect = defect_rows.shape[0] - 1          # walked from the last row up
     for r in range(rows - 1, -1, -1):
         line = flat[r]
-        if prnu:
+        if prnu:                    # R, G, B: the three channels pack_row reads
             g_row = gain[r]
-            if channels == 3:
-                for c in range(cols):
-                    g = g_row[c]
-                    exposed[3 * c] = line[3 * c] * g
-                    exposed[3 * c + 1] = line[3 * c + 1] * g
-                    exposed[3 * c + 2] = line[3 * c + 2] * g
-            else:
-                for c in range(cols):
-                    g = g_row[c]
-                    for ch in range(channels):
-                        exposed[c * channels + ch] = line[c * channels + ch] * g
+            for c in range(cols):
+                g = g_row[c]
+                exposed[3 * c] = line[3 * c] * g
+                exposed[3 * c + 1] = line[3 * c + 1] * g
+                exposed[3 * c + 2] = line[3 * c + 2] * g
         else:
             exposed[:] = line
         if smear:
