@@ -224,6 +224,9 @@ def test_python_cans_reader_gives_the_adapters_reception_as_the_timestamp(rig):
                                     adapter_timestamps=True))
     # a node that stamps its frames with when it sent them, as the node twins do
     node = keep.bus(can.Bus(interface="virtual", channel=channel, preserve_timestamps=True))
+    # python-can sends the open sequence without waiting for replies: a frame on the bus
+    # before the adapter has taken "O" is dropped, as a closed adapter drops it
+    wait_for(lambda: twin.is_open, 2.0, "the adapter open")
 
     def send(k: int) -> int:
         at = time.monotonic_ns()
